@@ -1,0 +1,438 @@
+"""Configuration: typed, frozen dataclasses with SI units and the paper's defaults.
+
+Every parameter of the suite lives in one of these dataclasses. Values are validated in ``__post_init__``;
+an invalid value raises :class:`ConfigError` naming the field, the value and the allowed range. Variants are
+made with :func:`dataclasses.replace` (validated again) or loaded from TOML with :func:`load_toml` /
+:func:`from_mapping`, which reject unknown keys and name the file and the key.
+
+Paper: Marcano et al., "Validation of critical maneuvers based on shared control", Tables 1-2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+__all__ = [
+    "ConfigError",
+    "VehicleParams",
+    "SteeringParams",
+    "EpsParams",
+    "PidGains",
+    "ArmParams",
+    "RateParams",
+    "DriverInputParams",
+    "NmpcConfig",
+    "CORRECTIVE_NMPC",
+    "EVASIVE_NMPC",
+    "NMPC_PRESETS",
+    "PlantConfig",
+    "from_mapping",
+    "load_toml",
+    "to_mapping",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is invalid. The message names the field, the value and the allowed range."""
+
+
+def _check_range(obj: object, name: str, low: float | None = None, high: float | None = None,
+                 low_open: bool = False, high_open: bool = False) -> None:
+    """Raise :class:`ConfigError` unless ``low <(=) getattr(obj, name) <(=) high`` and it is finite."""
+    value = getattr(obj, name)
+    cls = type(obj).__name__
+    lo_b = "(" if low_open else "["
+    hi_b = ")" if high_open else "]"
+    allowed = f"{lo_b}{'-inf' if low is None else low}, {'inf' if high is None else high}{hi_b}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{cls}.{name} = {value!r}: expected a number in {allowed}")
+    ok = math.isfinite(value)
+    if ok and low is not None:
+        ok = value > low if low_open else value >= low
+    if ok and high is not None:
+        ok = value < high if high_open else value <= high
+    if not ok:
+        raise ConfigError(f"{cls}.{name} = {value!r} is out of range; allowed {allowed}")
+
+
+def _positive(obj: object, *names: str) -> None:
+    for name in names:
+        _check_range(obj, name, 0.0, None, low_open=True)
+
+
+def _choice(obj: object, name: str, allowed: tuple[str, ...]) -> None:
+    value = getattr(obj, name)
+    if value not in allowed:
+        raise ConfigError(f"{type(obj).__name__}.{name} = {value!r}; allowed one of {allowed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class VehicleParams:
+    """Single-track vehicle and steering-column parameters (paper Table 2, eq. 1-12)."""
+
+    m: float = 1650.0
+    """Vehicle mass [kg]."""
+    Iz: float = 3234.0
+    """Yaw moment of inertia about the centre of gravity [kg·m²]."""
+    lf: float = 1.40
+    """Distance centre of gravity -> front axle [m]."""
+    lr: float = 1.65
+    """Distance centre of gravity -> rear axle [m]."""
+    Cf: float = 94e3
+    """Front axle cornering stiffness [N/rad]."""
+    Cr: float = 118e3
+    """Rear axle cornering stiffness [N/rad]."""
+    kr: float = 8.77
+    """Steering ratio: road-wheel angle δ = θ / kr for steering-wheel angle θ [-]."""
+    J: float = 0.1
+    """Steering column + wheel inertia [kg·m²] (eq. 10)."""
+    b: float = 0.65
+    """Nominal steering column damping [N·m·s/rad]; with authority λ it becomes b_λ = b·sqrt((λ+1)/2)."""
+    length: float = 4.6
+    """Body length for collision checks [m]."""
+    width: float = 1.85
+    """Body width for collision checks [m]."""
+    tyre: str = "linear"
+    """Tyre model of the plant: "linear" (paper eq. 11-12) or "fiala" (saturating, uses ``mu``)."""
+    mu: float = 1.0
+    """Tyre-road friction coefficient for the "fiala" tyre [-] (ignored by the linear tyre)."""
+    vx_min: float = 1.0
+    """Low-speed guard: slip angles use max(v_x, vx_min) so v_x -> 0 never divides by zero [m/s]."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "m", "Iz", "lf", "lr", "Cf", "Cr", "kr", "J", "length", "width", "vx_min")
+        _check_range(self, "b", 0.0, None)
+        _check_range(self, "mu", 0.05, 2.0)
+        _choice(self, "tyre", ("linear", "fiala"))
+
+    @property
+    def wheelbase(self) -> float:
+        """L = lf + lr [m]."""
+        return self.lf + self.lr
+
+    @property
+    def understeer_gradient(self) -> float:
+        """K = (m / L)·(lr / Cf − lf / Cr) [s²/m] (linear bicycle; yaw gain r/δ = v / (L + K·v²))."""
+        return self.m / self.wheelbase * (self.lr / self.Cf - self.lf / self.Cr)
+
+
+@dataclasses.dataclass(frozen=True)
+class SteeringParams:
+    """Self-aligning torque model of the steering column (reflected to the steering wheel)."""
+
+    pneumatic_trail: float = 0.04
+    """Pneumatic trail t_p [m] (3-6 cm typical)."""
+    mechanical_trail: float = 0.015
+    """Mechanical (caster) trail t_m [m] (1-2 cm typical)."""
+    sat_efficiency: float = 0.1
+    """Fraction of the aligning moment that reaches the wheel through the rack and column friction [-]."""
+
+    def __post_init__(self) -> None:
+        _check_range(self, "pneumatic_trail", 0.0, 0.2)
+        _check_range(self, "mechanical_trail", 0.0, 0.2)
+        _check_range(self, "sat_efficiency", 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class EpsParams:
+    """Column-type EPS motor (Parmar & Hung, IEEE TIE 2004 orders of magnitude)."""
+
+    kt: float = 0.0345
+    """Motor torque constant [N·m/A] (equal to the back-EMF constant k_e [V·s/rad])."""
+    R: float = 0.035
+    """Winding resistance [Ω]."""
+    L: float = 90.6e-6
+    """Winding inductance [H] (electrical time constant L/R ≈ 2.6 ms)."""
+    gear: float = 18.0
+    """Worm gear ratio motor -> column [-]."""
+    i_max: float = 100.0
+    """Current limit [A] (≈ 62 N·m at the column with the defaults)."""
+    u_max: float = 12.0
+    """Supply voltage limit [V]."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "kt", "R", "L", "gear", "i_max", "u_max")
+
+    @property
+    def column_torque_max(self) -> float:
+        """Largest motor torque at the column, gear·kt·i_max [N·m]."""
+        return self.gear * self.kt * self.i_max
+
+
+@dataclasses.dataclass(frozen=True)
+class PidGains:
+    """1 kHz PID torque loop: voltage command from the column-torque error (Tustin, filtered D, clamping)."""
+
+    kp: float = 0.5
+    """Proportional gain [V/(N·m)]."""
+    ki: float = 40.0
+    """Integral gain [V/(N·m·s)]."""
+    kd: float = 0.0
+    """Derivative gain [V·s/(N·m)]."""
+    d_filter: float = 0.005
+    """Derivative low-pass time constant [s]."""
+
+    def __post_init__(self) -> None:
+        _check_range(self, "kp", 0.0, None)
+        _check_range(self, "ki", 0.0, None)
+        _check_range(self, "kd", 0.0, None)
+        _check_range(self, "d_filter", 1e-4, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmParams:
+    """Driver arm impedance for the "angle" action mode: T_d = K_arm·(θ* − θ) − B_arm·ω (Abbink et al. 2012)."""
+
+    K_arm: float = 10.0
+    """Arm stiffness [N·m/rad] (5-15 relaxed, 30-60 co-contracted)."""
+    B_arm: float = 1.0
+    """Arm damping [N·m·s/rad] (0.5-2)."""
+    torque_max: float = 15.0
+    """Largest torque a driver's arms apply [N·m]."""
+
+    def __post_init__(self) -> None:
+        _check_range(self, "K_arm", 0.0, 200.0)
+        _check_range(self, "B_arm", 0.0, 20.0)
+        _positive(self, "torque_max")
+
+
+@dataclasses.dataclass(frozen=True)
+class RateParams:
+    """Multi-rate loop: physics (execution + plant) period and control (tactical + operational) period."""
+
+    physics_dt: float = 0.001
+    """Physics / PID period [s] (1 kHz)."""
+    control_dt: float = 0.05
+    """Control period of arbitration and NMPC, one env step [s] (20 Hz)."""
+
+    def __post_init__(self) -> None:
+        _check_range(self, "physics_dt", 1e-5, 0.01)
+        _check_range(self, "control_dt", 1e-3, 1.0)
+        ratio = self.control_dt / self.physics_dt
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ConfigError(
+                f"RateParams.control_dt = {self.control_dt!r} must be an integer multiple of "
+                f"physics_dt = {self.physics_dt!r} (ratio {ratio:.6g}); allowed: control_dt = n·physics_dt, n ≥ 1"
+            )
+
+    @property
+    def substeps(self) -> int:
+        """Physics substeps per control period [-]."""
+        return int(round(self.control_dt / self.physics_dt))
+
+
+@dataclasses.dataclass(frozen=True)
+class DriverInputParams:
+    """Scaling of the env action a ∈ [-1, 1]: driver torque or intended steering-wheel angle."""
+
+    torque_max: float = 10.0
+    """Driver torque for a = ±1 in "torque" action mode [N·m] (+ turns left)."""
+    angle_max: float = 1.5
+    """Intended steering-wheel angle for a = ±1 in "angle" action mode [rad] (+ turns left)."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "torque_max", "angle_max")
+
+
+@dataclasses.dataclass(frozen=True)
+class NmpcConfig:
+    """NMPC problem, paper eq. (13)-(19) and Table 1. Weights are the paper's W; bounds its C."""
+
+    name: str = "corrective"
+    """Preset name (for logs and cache keys)."""
+    N: int = 30
+    """Prediction horizon [stages]."""
+    Ts: float = 0.05
+    """Prediction step [s]."""
+    w_X: float = 50.0
+    """Weight on the longitudinal position error to the lane-centre reference [1/m²]."""
+    w_Y: float = 50.0
+    """Weight on the lateral position error to the lane-centre reference [1/m²]."""
+    w_Psi: float = 50.0
+    """Weight on the heading error [1/rad²]."""
+    w_r: float = 350.0
+    """Weight on the yaw rate [s²/rad²]."""
+    w_T: float = 0.15
+    """Weight on the torque T_mpc [1/(N·m)²]."""
+    w_dT: float = 0.25
+    """Weight on the torque rate Ṫ_mpc [s²/(N·m)²]."""
+    r_max: float = 0.4
+    """Yaw-rate bound |ψ̇| ≤ r_max [rad/s]."""
+    torque_rate_max: float = 100.0
+    """Torque-rate bound |Ṫ_mpc| ≤ torque_rate_max [N·m/s] (hard)."""
+    ey_min: float = -1.5
+    """Lower lateral-error bound [m] (soft)."""
+    ey_max: float = 5.0
+    """Default upper lateral-error bound [m] (soft); the evasive arbitration sets it per stage (eq. 20)."""
+    slack_l1: float = 1e3
+    """L1 penalty on the e_y bound slack [1/m]."""
+    slack_l2: float = 1e3
+    """L2 penalty on the e_y bound slack [1/m²]."""
+    authority_max: float = 12.0
+    """Largest authority λ the controller accepts [N·m]."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.N, int) or isinstance(self.N, bool) or not 2 <= self.N <= 200:
+            raise ConfigError(f"NmpcConfig.N = {self.N!r}; allowed an integer in [2, 200]")
+        _check_range(self, "Ts", 1e-3, 1.0)
+        for name in ("w_X", "w_Y", "w_Psi", "w_r", "w_T", "w_dT"):
+            _check_range(self, name, 0.0, None)
+        _positive(self, "r_max", "torque_rate_max", "slack_l1", "slack_l2", "authority_max")
+        _check_range(self, "ey_min", -10.0, 10.0)
+        _check_range(self, "ey_max", -10.0, 10.0)
+        if self.ey_min >= self.ey_max:
+            raise ConfigError(f"NmpcConfig.ey_min = {self.ey_min!r} must be below ey_max = {self.ey_max!r}")
+
+
+CORRECTIVE_NMPC = NmpcConfig()
+"""Table 1, corrective use case."""
+
+EVASIVE_NMPC = NmpcConfig(
+    name="evasive", w_X=40.0, w_Y=40.0, w_Psi=40.0, w_r=300.0, w_T=0.2, w_dT=0.2,
+    torque_rate_max=400.0, ey_max=1.5,
+)
+"""Table 1, evasive use case (e_ymax(k) per stage from eq. 20)."""
+
+NMPC_PRESETS: dict[str, NmpcConfig] = {"corrective": CORRECTIVE_NMPC, "evasive": EVASIVE_NMPC}
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantConfig:
+    """Everything the 1 kHz execution level + plant needs."""
+
+    vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
+    steering: SteeringParams = dataclasses.field(default_factory=SteeringParams)
+    eps: EpsParams = dataclasses.field(default_factory=EpsParams)
+    pid: PidGains = dataclasses.field(default_factory=PidGains)
+    arm: ArmParams = dataclasses.field(default_factory=ArmParams)
+    rates: RateParams = dataclasses.field(default_factory=RateParams)
+
+
+# ----------------------------------------------------------------------------------------------- TOML loading
+
+T = TypeVar("T")
+
+
+def _is_dataclass_type(tp: Any) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Check ``value`` against the annotation ``tp``; int -> float is allowed, nothing else is converted."""
+    origin = typing.get_origin(tp)
+    if _is_dataclass_type(tp):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a table for {tp.__name__}, got {type(value).__name__} {value!r}")
+        return from_mapping(tp, value, where=where)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} = {value!r}: expected a number")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} = {value!r}: expected an integer")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} = {value!r}: expected true or false")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} = {value!r}: expected a string")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(f"{where} = {value!r}: expected {tp}")
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} = {value!r}: expected an array")
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{where} = {value!r}: expected an array of {len(args)} entries")
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(args, value, strict=True)))
+    if origin in (dict, Mapping) or tp is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where} = {value!r}: expected a table")
+        return dict(value)
+    return value
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], where: str | None = None) -> T:
+    """Build the dataclass ``cls`` from a (nested) mapping, rejecting unknown keys.
+
+    Args:
+        cls: a (frozen) dataclass type; nested dataclass fields take nested tables.
+        data: the values; missing keys keep their defaults.
+        where: a prefix for error messages (e.g. the file name).
+
+    Raises:
+        ConfigError: an unknown key, a wrong type or an out-of-range value, naming ``where`` and the key.
+    """
+    prefix = where or cls.__name__  # type: ignore[attr-defined]
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{prefix}: unknown key {unknown[0]!r}; allowed keys: {sorted(names)}")
+    kwargs = {key: _coerce(value, hints[key], f"{prefix}.{key}") for key, value in data.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{prefix}: {exc}") from None
+
+
+def load_toml(cls: type[T], path: str | Path, overrides: Mapping[str, Any] | None = None) -> T:
+    """Load ``cls`` from a TOML file (optionally merged with nested ``overrides``), naming the file on errors."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    if overrides:
+        data = merge_mappings(data, overrides)
+    return from_mapping(cls, data, where=str(path))
+
+
+def merge_mappings(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Recursively merge ``overrides`` into a copy of ``base`` (tables merge, other values replace)."""
+    out = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge_mappings(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def to_mapping(obj: Any) -> dict[str, Any]:
+    """A dataclass as a nested dict of plain values (tuples become lists), for TOML/JSON output."""
+    def plain(v: Any) -> Any:
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, (tuple, list)):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+    return plain(obj)  # type: ignore[no-any-return]

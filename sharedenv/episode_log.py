@@ -1,0 +1,171 @@
+"""The episode log: one row per control step (50 ms), the contract between the envs, the KPIs and the studies.
+
+An :class:`EpisodeLog` holds float64 columns (``LOG_COLUMNS``, units below) plus a ``meta`` dict (scenario name,
+seed, sampled event parameters, arbitration name, env version). The env appends one row after every step; the
+KPI module reads logs only, so KPIs can be computed for simulated, replayed and recorded human sessions alike.
+
+Frames: ``s`` is the arc length of the ego's centre along the right (ego-direction) lane [m]; ``e_y`` is the
+lateral offset of the ego's centre from the right-lane centre, positive to the left (towards the oncoming
+lane) [m]. Distances to other vehicles are body-to-body (rectangles) unless named ``gap``.
+Missing quantities (no such vehicle, no lateral overlap) are ``inf`` (distances, TTC) — never NaN.
+
+Saved as a compressed ``.npz`` (columns + ``meta`` as JSON) by :meth:`EpisodeLog.save`; :meth:`EpisodeLog.load`
+validates the file and names what is wrong in a corrupt one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["LOG_COLUMNS", "MODE_CODES", "EpisodeLog", "LogFormatError"]
+
+LOG_COLUMNS: dict[str, str] = {
+    "t": "time at the end of the step [s]",
+    "s": "ego arc length along the right lane [m]",
+    "e_y": "ego lateral offset from the right-lane centre, + left [m]",
+    "e_psi": "ego heading error to the lane direction, + left [rad]",
+    "v_x": "ego longitudinal speed [m/s]",
+    "v_y": "ego lateral speed (body frame) [m/s]",
+    "yaw_rate": "ego yaw rate ψ̇ [rad/s]",
+    "steering_angle": "steering-wheel angle θ [rad]",
+    "steering_rate": "steering-wheel rate ω [rad/s]",
+    "authority": "haptic authority λ set by the arbitration [N·m]",
+    "torque_mpc": "NMPC torque reference T_mpc at the end of the step [N·m]",
+    "torque_mpc_rate": "NMPC torque rate Ṫ_mpc over the step [N·m/s]",
+    "torque_motor": "EPS motor torque at the column, mean over the step [N·m]",
+    "torque_driver": "driver torque on the wheel, mean over the step [N·m]",
+    "mode": "arbitration mode code (MODE_CODES)",
+    "ey_upper_min": "smallest upper e_y bound over the NMPC horizon this step [m]",
+    "nmpc_status": "NMPC status code: 0 ok, 1 fallback (shifted plan), 2 fallback (ramp to 0), -1 not run",
+    "nmpc_ms": "NMPC wall time this step [ms] (not reproducible; excluded from hashes)",
+    "lead_gap": "bumper-to-bumper gap to the vehicle ahead in the ego lane (truck) [m], inf if none",
+    "lead_speed": "speed of that vehicle [m/s], 0 if none",
+    "oncoming_gap": "longitudinal gap (bumper to bumper) to the nearest oncoming vehicle ahead [m], inf if none",
+    "oncoming_closing_speed": "closing speed to that vehicle [m/s], 0 if none",
+    "oncoming_visible": "1 if that vehicle is within the driver's visibility distance",
+    "ttc": "time to collision to the nearest vehicle on a collision course with lateral overlap [s], inf if none",
+    "ttc_oncoming": "TTC to the nearest oncoming vehicle while laterally overlapping [s], inf otherwise",
+    "dtc": "distance between bodies to the nearest other vehicle [m] (0 on contact)",
+    "dtc_oncoming": "body distance to the nearest oncoming car [m], inf if none",
+    "dtc_moto": "body distance to the motorcycle [m], inf if none",
+    "dtc_lead": "body distance to the vehicle ahead in the ego lane [m], inf if none",
+    "moto_e_y": "motorcycle lateral offset from the right-lane centre [m], inf if none",
+    "crashed": "1 if the ego body touches another vehicle",
+    "off_road": "1 if part of the ego body is outside the paved lanes (on the shoulder or beyond)",
+    "road_departure": "1 if the ego has left the road completely (body beyond the road edge)",
+    "action": "the driver's normalised action a ∈ [-1, 1]",
+    "reward": "the step reward",
+}
+
+MODE_CODES: dict[str, int] = {"assist": 0, "intervene": 1, "manual": 2, "evade": 3}
+
+_NONREPRODUCIBLE = ("nmpc_ms",)
+
+
+class LogFormatError(ValueError):
+    """A recorded episode log is corrupt or has the wrong format; the message names the file and the problem."""
+
+
+class EpisodeLog:
+    """Columns of one episode (float64 arrays of equal length) + ``meta``."""
+
+    def __init__(self, meta: Mapping[str, Any] | None = None) -> None:
+        self.meta: dict[str, Any] = dict(meta or {})
+        self._rows: list[tuple[float, ...]] = []
+        self._arrays: dict[str, np.ndarray] | None = None
+
+    # ---------------------------------------------------------------- writing
+    def append(self, row: Mapping[str, float]) -> None:
+        """Append one step; ``row`` must hold every key of LOG_COLUMNS (extra keys are an error)."""
+        if len(row) != len(LOG_COLUMNS):
+            missing = sorted(set(LOG_COLUMNS) - set(row))
+            extra = sorted(set(row) - set(LOG_COLUMNS))
+            raise KeyError(f"EpisodeLog.append: missing {missing}, unknown {extra}")
+        self._rows.append(tuple(float(row[k]) for k in LOG_COLUMNS))
+        self._arrays = None
+
+    # ---------------------------------------------------------------- reading
+    def __len__(self) -> int:
+        return len(self._rows) if self._arrays is None else len(next(iter(self._arrays.values())))
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """All columns as float64 arrays (built once, cached until the next append)."""
+        if self._arrays is None:
+            data = np.array(self._rows, dtype=np.float64).reshape(len(self._rows), len(LOG_COLUMNS))
+            self._arrays = {k: data[:, i].copy() for i, k in enumerate(LOG_COLUMNS)}
+        return self._arrays
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.columns[key]
+
+    @classmethod
+    def from_columns(cls, columns: Mapping[str, Any], meta: Mapping[str, Any] | None = None,
+                     where: str = "EpisodeLog") -> EpisodeLog:
+        """Build a log from arrays (e.g. a synthetic log in a test), validating names, lengths and values."""
+        missing = sorted(set(LOG_COLUMNS) - set(columns))
+        extra = sorted(set(columns) - set(LOG_COLUMNS))
+        if missing or extra:
+            raise LogFormatError(f"{where}: missing columns {missing}, unknown columns {extra}")
+        arrays = {}
+        n = None
+        for k in LOG_COLUMNS:
+            a = np.asarray(columns[k], dtype=np.float64)
+            if a.ndim != 1:
+                raise LogFormatError(f"{where}: column {k!r} must be 1-D, got shape {a.shape}")
+            if n is None:
+                n = len(a)
+            elif len(a) != n:
+                raise LogFormatError(f"{where}: column {k!r} has {len(a)} rows, expected {n}")
+            if np.isnan(a).any():
+                raise LogFormatError(f"{where}: column {k!r} holds NaN at row {int(np.argmax(np.isnan(a)))}")
+            arrays[k] = a.copy()
+        log = cls(meta)
+        log._arrays = arrays
+        log._rows = [tuple(arrays[k][i] for k in LOG_COLUMNS) for i in range(n or 0)]
+        return log
+
+    # ---------------------------------------------------------------- persistence
+    def save(self, path: str | Path) -> Path:
+        """Write a compressed .npz atomically (temp file + rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, meta=np.array(json.dumps(self.meta, sort_keys=True)), **self.columns)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> EpisodeLog:
+        """Read a log written by :meth:`save`; raise :class:`LogFormatError` naming the file and the problem."""
+        path = Path(path)
+        if not path.is_file():
+            raise LogFormatError(f"{path}: file not found")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                cols = {k: data[k] for k in data.files if k != "meta"}
+                meta = json.loads(str(data["meta"])) if "meta" in data.files else None
+        except (OSError, ValueError, zipfile.BadZipFile, json.JSONDecodeError, EOFError) as exc:
+            raise LogFormatError(f"{path}: not a readable episode log ({type(exc).__name__}: {exc})") from None
+        if meta is None:
+            raise LogFormatError(f"{path}: no 'meta' entry")
+        return cls.from_columns(cols, meta, where=str(path))
+
+    def digest(self) -> str:
+        """SHA-256 over the reproducible columns (bit patterns) and meta: equal logs <=> equal digests."""
+        h = hashlib.sha256()
+        for k in LOG_COLUMNS:
+            if k in _NONREPRODUCIBLE:
+                continue
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(self.columns[k]).tobytes())
+        h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
+        return h.hexdigest()
