@@ -24,6 +24,8 @@ Corrective use case — *correction event* (Table 3, KPI 1.1)
       the oncoming vehicle when the ego body cleared the oncoming lane. It is the log's TTC formula (gap /
       closing speed) without its lateral-overlap condition, which no longer holds once the ego is back in its
       lane.
+      An event that never returned (a crash or road departure in the oncoming lane) has no return step; its
+      TTC is the minimum of ``ttc_oncoming`` over the excursion (≈ 0 for a head-on crash).
     * DTC: the minimum of ``dtc_oncoming`` over the window.
     * lateral deviation ("when returning"): ``max |e_y|`` over ``[k_r, window end]`` (the overshoot to the
       right; ``|e_y[k_r]| <= e_in < 1 m`` by construction). Undefined (None) when the ego never returned.
@@ -184,11 +186,12 @@ class EventKpis:
     left_pavement: bool
     """The log's off_road flag (part of the body outside the paved lanes) was set during the window."""
     ttc: float
-    """Corrective: return TTC; evasive: minimum TTC over the window [s] (inf: none)."""
+    """Corrective: return TTC (unreturned: min ttc_oncoming); evasive: min TTC over the window [s]; inf: the
+    vehicles were not closing (a valid, safe value)."""
     dtc: float
     """Minimum body distance to the oncoming vehicle (corrective) / the motorcycle (evasive) [m]."""
     lateral_deviation: float
-    """The paper's lateral deviation [m] (NaN-free: inf when undefined, i.e. the ego never returned)."""
+    """The paper's lateral deviation [m]; inf = undefined (corrective: the ego never returned)."""
     max_abs_e_y: float
     """max |e_y| over the whole window [m]."""
     peak_e_y: float
@@ -338,7 +341,7 @@ def _corrective(log: EpisodeLog, config: KpiConfig) -> tuple[list[EventKpis], in
         if k_ret is None:
             if not (oncoming and (crashed[a:].any() or departed[a:].any())):
                 continue
-            ttc = math.inf
+            ttc = _min(log["ttc_oncoming"][a:])
         else:
             if not np.isfinite(lead[k_ret]):
                 completed += 1

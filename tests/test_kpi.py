@@ -103,13 +103,15 @@ def test_corrective_unreturned_crash() -> None:
     crashed = np.zeros(n)
     crashed[-1] = 1.0
     dtc = np.linspace(20.0, 0.0, n)
+    ttc = np.full(n, INF)
+    ttc[-3:] = [0.1, 0.05, 0.0]  # lateral overlap in the last steps
     log = make_log(n, e_y=e_y, oncoming_gap=dtc, oncoming_closing_speed=40.0, dtc_oncoming=dtc,
-                   crashed=crashed)
+                   ttc_oncoming=ttc, crashed=crashed)
     (ev,) = events(log, "corrective")
     assert ev.outcome == "crash" and ev.dtc == 0.0
-    assert ev.ttc == INF and ev.lateral_deviation == INF and ev.t_return == INF
+    assert ev.ttc == 0.0 and ev.lateral_deviation == INF and ev.t_return == INF
     d = ev.as_dict()
-    assert d["ttc"] is None and d["lateral_deviation"] is None and d["outcome"] == "crash"
+    assert d["t_return"] is None and d["lateral_deviation"] is None and d["outcome"] == "crash"
 
 
 def test_no_event_lane_keeping_no_oncoming_and_completed_overtake() -> None:
