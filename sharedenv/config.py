@@ -170,20 +170,23 @@ class EpsParams:
 class PidGains:
     """1 kHz PID torque loop: voltage command from the column-torque error (Tustin, filtered D, clamping)."""
 
-    kp: float = 0.5
-    """Proportional gain [V/(N·m)]."""
-    ki: float = 40.0
-    """Integral gain [V/(N·m·s)]."""
+    kp: float = 0.0183
+    """Proportional gain [V/(N·m)]: ω_c·τ_e·R/(gear·k_t) for a 20 Hz first-order closed loop."""
+    ki: float = 7.07
+    """Integral gain [V/(N·m·s)]: K_p·R/L, the PI zero cancels the electrical pole at R/L."""
     kd: float = 0.0
-    """Derivative gain [V·s/(N·m)]."""
+    """Derivative gain [V·s/(N·m)] (0: with the back-EMF feed-forward the current plant is first order)."""
     d_filter: float = 0.005
     """Derivative low-pass time constant [s]."""
+    emf_feedforward: float = 1.0
+    """Back-EMF compensation u_ff = c·k_e·gear·ω added to the PID voltage, as fraction c of the model's [-]."""
 
     def __post_init__(self) -> None:
         _check_range(self, "kp", 0.0, None)
         _check_range(self, "ki", 0.0, None)
         _check_range(self, "kd", 0.0, None)
         _check_range(self, "d_filter", 1e-4, 1.0)
+        _check_range(self, "emf_feedforward", 0.0, 1.5)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -277,6 +280,19 @@ class NmpcConfig:
     """L2 penalty on the e_y bound slack [1/m²]."""
     authority_max: float = 12.0
     """Largest authority λ the controller accepts [N·m]."""
+    slack_r_l1: float = 1e3
+    """L1 penalty on the yaw-rate bound slack [s/rad] (|ψ̇| ≤ r_max is soft so the problem stays feasible)."""
+    slack_r_l2: float = 1e3
+    """L2 penalty on the yaw-rate bound slack [s²/rad²]."""
+    authority_min: float = 0.5
+    """Smallest λ used in the rate cost w_dT·(Ṫ/λ)² (λ → 0 must not divide by zero) [N·m]; the torque bound
+    uses the true λ."""
+    rk4_steps: int = 1
+    """RK4 substeps per prediction step Ts in the prediction model [-]."""
+    fallback_ramp_after: int = 3
+    """After this many consecutive solver failures the fallback ramps the torque to 0 at the rate limit."""
+    qp_primal_tol: float = 1e-9
+    """DAQP primal feasibility tolerance [-] (the default 1e-6 lets warm/cold QP answers differ visibly)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.N, int) or isinstance(self.N, bool) or not 2 <= self.N <= 200:
@@ -284,7 +300,12 @@ class NmpcConfig:
         _check_range(self, "Ts", 1e-3, 1.0)
         for name in ("w_X", "w_Y", "w_Psi", "w_r", "w_T", "w_dT"):
             _check_range(self, name, 0.0, None)
-        _positive(self, "r_max", "torque_rate_max", "slack_l1", "slack_l2", "authority_max")
+        _positive(self, "r_max", "torque_rate_max", "slack_l1", "slack_l2", "authority_max", "slack_r_l1",
+                  "slack_r_l2", "authority_min", "qp_primal_tol")
+        for name in ("rk4_steps", "fallback_ramp_after"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 100:
+                raise ConfigError(f"NmpcConfig.{name} = {value!r}; allowed an integer in [1, 100]")
         _check_range(self, "ey_min", -10.0, 10.0)
         _check_range(self, "ey_max", -10.0, 10.0)
         if self.ey_min >= self.ey_max:
