@@ -1,0 +1,485 @@
+"""The Gymnasium environments: ``sharedenv/Corrective-v0`` and ``sharedenv/Evasive-v0``.
+
+This is the only module that subclasses :class:`gymnasium.Env`. It orchestrates, it holds no physics: one
+``step`` runs the tactical level (``sharedenv.arbitration``), the operational level (``sharedenv.nmpc``), the
+1 kHz execution level + plant (``sharedenv.steering``) and the world (``sharedenv.scenario``), then builds the
+driver's observation (``sharedenv.observation``), the reward, the info dict and one row of the episode log
+(``sharedenv.episode_log``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any, ClassVar, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sharedenv import observation as ob
+from sharedenv.arbitration import Arbitration, ArbitrationContext, ArbitrationDecision, make_arbitration
+from sharedenv.config import (
+    NMPC_PRESETS,
+    ConfigError,
+    DriverInputParams,
+    NmpcConfig,
+    PlantConfig,
+    _check_range,
+    from_mapping,
+)
+from sharedenv.episode_log import LOG_COLUMNS, MODE_CODES, EpisodeLog
+from sharedenv.kpi import KpiConfig, episode_kpis
+from sharedenv.nmpc import SharedSteeringNMPC
+from sharedenv.scenario import ScenarioConfig, World, acc_acceleration, load_scenario, sample_episode
+from sharedenv.steering import IOMEGA, IPSI, IR, ITHETA, IVX, IVY, IX, IY, ExecutionLoop
+
+__all__ = ["ENV_VERSION", "INFO_KEYS", "RewardConfig", "SharedControlEnv", "CorrectiveEnv", "EvasiveEnv"]
+
+ENV_VERSION = "v0"
+"""Bump (and the registered ids) when behaviour changes; the reference episode hashes in tests/data follow it."""
+
+INFO_KEYS: tuple[str, ...] = (
+    "authority", "torque_mpc", "torque_motor", "torque_driver", "steering_angle", "e_y", "ttc", "dtc", "mode",
+    "nmpc_status", "nmpc_ms", "crashed", "road_departure", "off_road",
+)
+"""The info keys present after every reset and step (public contract; units in the README)."""
+
+ACTION_MODES = ("torque", "angle")
+_TWO_PI = 2.0 * math.pi
+_INF = math.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """The driver's goal, summed per step (each term is also in ``info["reward_terms"]``).
+
+    r = w_progress·Δs / (v_set·dt) − w_lane·d_lane² − w_effort·(T_d / T_max)² − w_offroad·off_road
+        + w_overtake·[overtake completed this step] − w_crash·[crash or road departure]
+    with d_lane the distance of the ego centre to the nearest lane centre [m].
+    """
+
+    w_progress: float = 0.1
+    """Weight of the progress term (1 = driving at the ACC set speed) [-]."""
+    w_lane: float = 0.05
+    """Weight of the squared distance to the nearest lane centre [1/m²]."""
+    w_effort: float = 0.01
+    """Weight of the squared normalised driver torque [-]."""
+    w_offroad: float = 0.5
+    """Penalty per step with part of the body outside the paved lanes [-]."""
+    w_overtake: float = 5.0
+    """Bonus when an overtake is completed (back in the right lane ahead of the truck) [-]."""
+    w_crash: float = 20.0
+    """Penalty on a crash or a road departure (the episode terminates) [-]."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check_range(self, f.name, 0.0, 1e4)
+
+
+def _validated_action(action: Any) -> float:
+    """The scalar action in [-1, 1]; ValueError for NaN/inf, wrong shape or non-numeric dtype."""
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
+        a = float(action[0])
+    else:
+        arr = np.asarray(action)
+        if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
+            raise ValueError(f"action {action!r}: expected a float array of shape (1,), got dtype {arr.dtype}")
+        if arr.size != 1 or arr.ndim > 1:
+            raise ValueError(f"action {action!r}: expected shape (1,), got shape {arr.shape}")
+        a = float(arr.reshape(-1)[0])
+    if not math.isfinite(a):
+        raise ValueError(f"action = {a!r}: expected a finite number in [-1, 1]")
+    return a
+
+
+class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Haptic shared steering: a driver (the agent) and an automation steer the same car.
+
+    ## Description
+    The agent is the *driver*: every 50 ms it commands a steering-wheel torque or an intended wheel angle. The
+    automation runs inside ``step``: the arbitration sets the haptic authority λ (and, evasive, the NMPC's
+    per-stage lateral bounds, eq. 20-21), the NMPC computes the steering torque reference T_mpc (eq. 13-19), and
+    a 1 kHz PID loop drives the EPS motor into the steering column of a nonlinear single-track vehicle
+    (eq. 1-12). ACC controls the speed. Paper: Marcano et al., "Validation of critical maneuvers based on
+    shared control".
+
+    ## Action Space
+    ``Box(-1, 1, (1,), float32)``. "torque" mode: driver torque a·10 N·m (+ left). "angle" mode: intended
+    steering-wheel angle a·1.5 rad for the driver's arm impedance T_d = K_arm(θ* − θ) − B_arm·ω (1 kHz).
+    Out-of-range actions are clipped to [-1, 1] and flagged (``info["action_clipped"]``); NaN/inf or a wrong
+    shape raise ValueError and leave the env unchanged.
+
+    ## Observation Space
+    28 float32: the driver's perception, see :mod:`sharedenv.observation` (ego lane position, heading, yaw
+    rate, speed, wheel angle and rate, torque felt, curvature ahead, visibility, 3 vehicle slots within the
+    visibility distance).
+
+    ## Rewards
+    :class:`RewardConfig` (progress, lane keeping, effort, off-road, overtake bonus, crash penalty).
+
+    ## Starting State
+    Ego on the right-lane centre at the scenario's speed; traffic and event timing sampled from the seed.
+
+    ## Episode End
+    terminated: crash or road departure. truncated: the scenario's duration is reached.
+
+    ## Arguments
+    ``arbitration`` (variant name or object; default ``fuzzy`` / ``rules``), ``action_mode`` ("torque" |
+    "angle"), ``scenario`` (name, path, mapping of overrides or ScenarioConfig), ``render_mode``,
+    ``plant`` (PlantConfig), ``nmpc`` (NmpcConfig or preset name), ``nmpc_solver`` ("rti" | "converged"),
+    ``nmpc_backend`` ("auto" | "compiled" | "casadi"), ``reward`` (RewardConfig or mapping), ``kpi``
+    (KpiConfig), ``driver_input`` (DriverInputParams).
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+    use_case: ClassVar[str] = "corrective"
+    default_arbitration: ClassVar[str] = "fuzzy"
+
+    def __init__(self, arbitration: str | Arbitration | None = None, action_mode: str = "angle",
+                 scenario: str | Mapping[str, Any] | ScenarioConfig | None = None,
+                 render_mode: str | None = None, *, plant: PlantConfig | None = None,
+                 nmpc: NmpcConfig | str | None = None, nmpc_solver: str = "rti", nmpc_backend: str = "auto",
+                 reward: RewardConfig | Mapping[str, Any] | None = None, kpi: KpiConfig | None = None,
+                 driver_input: DriverInputParams | None = None) -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode = {action_mode!r}; allowed one of {ACTION_MODES}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode = {render_mode!r}; allowed one of {self.metadata['render_modes']}"
+                             " or None")
+        self.action_mode = action_mode
+        self.render_mode = render_mode
+        if isinstance(scenario, Mapping):
+            self.scenario_config = load_scenario(self.use_case, overrides=scenario)
+        else:
+            self.scenario_config = load_scenario(scenario if scenario is not None else self.use_case)
+        if self.scenario_config.use_case != self.use_case:
+            raise ConfigError(f"scenario {self.scenario_config.name!r} is a {self.scenario_config.use_case!r} "
+                              f"scenario; this env ({type(self).__name__}) needs use_case {self.use_case!r}")
+        self.plant_config = plant if plant is not None else PlantConfig()
+        if isinstance(nmpc, str):
+            if nmpc not in NMPC_PRESETS:
+                raise ValueError(f"nmpc = {nmpc!r}; allowed one of {sorted(NMPC_PRESETS)} or an NmpcConfig")
+            nmpc = NMPC_PRESETS[nmpc]
+        self.nmpc_config = nmpc if nmpc is not None else NMPC_PRESETS[self.use_case]
+        if abs(self.nmpc_config.Ts - self.plant_config.rates.control_dt) > 1e-12:
+            raise ConfigError(f"NmpcConfig.Ts = {self.nmpc_config.Ts} must equal RateParams.control_dt = "
+                              f"{self.plant_config.rates.control_dt} (one NMPC solve per env step)")
+        if isinstance(reward, Mapping):
+            reward = from_mapping(RewardConfig, reward)
+        self.reward_config = reward if reward is not None else RewardConfig()
+        self.kpi_config = kpi if kpi is not None else KpiConfig()
+        self.driver_input = driver_input if driver_input is not None else DriverInputParams()
+        self.arbitration_spec = arbitration if arbitration is not None else self.default_arbitration
+        self.arbitration = make_arbitration(self.arbitration_spec, self.use_case, self.nmpc_config.N)
+        self.arbitration_name = (self.arbitration_spec if isinstance(self.arbitration_spec, str)
+                                 else type(self.arbitration_spec).__name__)
+        self.nmpc = SharedSteeringNMPC(self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
+                                       solver=nmpc_solver, backend=nmpc_backend)
+        self.plant = ExecutionLoop(self.plant_config)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        low, high = ob.observation_bounds()
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._obs_low, self._obs_high = low.tolist(), high.tolist()
+        self._dt = self.plant_config.rates.control_dt
+        n = self.nmpc_config.N
+        self._stage_times = np.arange(n + 1) * self._dt
+        self._renderer: Any = None
+        self.world: World | None = None
+        self.episode_log = EpisodeLog()
+        self._started = False
+
+    # ------------------------------------------------------------------------------------------------ reset
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode; ``seed`` fixes the sampled event, the spaces' RNGs and so the whole episode."""
+        super().reset(seed=seed)
+        if seed is not None:
+            self.action_space.seed(seed)
+            self.observation_space.seed(seed)
+        cfg = self.scenario_config
+        veh = self.plant_config.vehicle
+        self.spec = spec = sample_episode(cfg, self.np_random, ego_length=veh.length)
+        if self.world is None:
+            self.world = World(cfg, spec, ego_length=veh.length, ego_width=veh.width)
+        else:
+            self.world.reset(spec)
+        road = self.world.road
+        x, y, heading = road.to_world(spec.ego_s0, 0.0)
+        self.plant.reset(x, y, heading, spec.ego_speed0)
+        self.nmpc.reset()
+        self.arbitration.reset()
+        self._t = 0.0
+        self._s, self._e_y, self._e_psi = spec.ego_s0, 0.0, 0.0
+        self._torque_mpc = 0.0
+        self._torque_motor = 0.0
+        self._torque_driver = 0.0
+        self._authority, self._mode = 0.0, "assist"
+        self._prediction: np.ndarray | None = None
+        self._overtaking = False
+        self._return = 0.0
+        self.episode_log = EpisodeLog(meta={
+            "env": f"sharedenv/{type(self).__name__.removesuffix('Env')}-{ENV_VERSION}",
+            "use_case": self.use_case, "scenario": cfg.name, "arbitration": self.arbitration_name,
+            "action_mode": self.action_mode, "seed": seed, "spec": spec.to_dict(),
+        })
+        self._started = True
+        info = self._info(0.0, self._mode, -1, 0.0, False)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), info
+
+    # ------------------------------------------------------------------------------------------------ step
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Advance 50 ms: arbitration → NMPC → 50 × 1 ms of PID + EPS + column + vehicle → traffic."""
+        if not self._started:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = _validated_action(action)
+        clipped = a < -1.0 or a > 1.0
+        if clipped:
+            a = -1.0 if a < -1.0 else 1.0
+        world = self.world
+        assert world is not None
+        st = self.plant.state
+        dt = self._dt
+        vx, vy = float(st[IVX]), float(st[IVY])
+        e_y, e_psi = self._e_y, self._e_psi
+        e_y_rate = vx * math.sin(e_psi) + vy * math.cos(e_psi)       # eq. (7)
+
+        # tactical level
+        decision = self.arbitration.decide(self._context(e_y, e_y_rate, vx))
+        lam = float(decision.authority)
+        mode = decision.mode
+
+        # operational level (skipped when there is nothing to command)
+        t_start = self._torque_mpc
+        if lam > 0.0 or t_start != 0.0:
+            x0 = np.array([0.0, e_y, e_psi, vx, vy, float(st[IR]), e_y, e_psi, float(st[ITHETA]),
+                           float(st[IOMEGA]), t_start])
+            road = world.road
+            curvature = road.curvature_profile(self._s + vx * self._stage_times)
+            sol = self.nmpc.solve(x0, lam, decision.ey_upper, decision.ey_lower, curvature)
+            t_end, status, solve_ms = sol.torque, sol.status, sol.solve_ms
+            self._prediction = sol.predicted
+        else:
+            t_end, status, solve_ms = 0.0, -1, 0.0
+            self._prediction = None
+
+        # execution level + plant: the effective bound never cuts a rate-limited ramp-down (see nmpc docs)
+        lam_eff = max(lam, abs(t_start), abs(t_end))
+        di = self.driver_input
+        drv = a * di.torque_max if self.action_mode == "torque" else a * di.angle_max
+        tm, td, _tsat = self.plant.advance(t_start, t_end, lam_eff, drv, 0 if self.action_mode == "torque" else 1,
+                                           self._ax(vx))
+        self._torque_mpc, self._torque_motor, self._torque_driver = t_end, tm, td
+        self._authority, self._mode = lam, mode
+
+        # world
+        st = self.plant.state
+        s, l, lane_heading = world.road.to_road(float(st[IX]), float(st[IY]))
+        e_psi_new = (float(st[IPSI]) - lane_heading + math.pi) % _TWO_PI - math.pi
+        speed = float(st[IVX])
+        world.step(dt, s, l, speed, e_psi_new)
+        ds = s - self._s
+        self._s, self._e_y, self._e_psi = s, l, e_psi_new
+        self._t += dt
+
+        terminated = bool(world.crashed or world.road_departure)
+        truncated = (not terminated) and self._t >= self.spec.duration - 1e-9
+        reward, terms = self._reward(ds, td, terminated)
+        self._return += reward
+        info = self._info(reward, mode, status, solve_ms, clipped)
+        info["reward_terms"] = terms
+        self._log_row(a, reward, lam, decision, t_start, t_end, status, solve_ms)
+        if terminated or truncated:
+            info["episode"] = self.episode_summary()
+            self._started = False
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------------------------------------ parts
+    def _context(self, e_y: float, e_y_rate: float, vx: float) -> ArbitrationContext:
+        world = self.world
+        assert world is not None
+        sensor = self.spec.sensor_range
+        dtc_onc = world.dtc_oncoming if world.dtc_oncoming <= sensor else _INF
+        rel = world.oncoming_closing_speed if dtc_onc < _INF else 0.0
+        n = self.nmpc_config.N
+        moto = world.motorcycle_prediction(n, self._dt)
+        others = (moto,) if moto is not None else ()
+        pred = None     # only rules that compare predictions need the ego's (skip the work otherwise)
+        if others:
+            pred = np.empty((n + 1, 2))
+            if self._prediction is not None:
+                pred[:, 0] = self._s + self._prediction[:, 0]
+                pred[:, 1] = self._prediction[:, 6]
+            else:     # no NMPC plan this step: constant-velocity prediction
+                pred[:, 0] = self._s + vx * self._stage_times
+                pred[:, 1] = e_y + e_y_rate * self._stage_times
+        return ArbitrationContext(t=self._t, e_y=float(e_y), e_y_rate=float(e_y_rate), dtc_oncoming=float(dtc_onc),
+                                  rel_speed_oncoming=float(rel), torque_driver=float(self._torque_driver),
+                                  ego_prediction=pred, others_prediction=others, horizon=n)
+
+    def _ax(self, vx: float) -> float:
+        world = self.world
+        assert world is not None
+        acc = self.scenario_config.acc
+        return acc_acceleration(vx, self.spec.acc_set_speed, world.lead_gap, world.lead_speed, acc)
+
+    def _observation(self) -> np.ndarray:
+        world = self.world
+        assert world is not None
+        st = self.plant.state
+        road = world.road
+        s = self._s
+        obs = [self._e_y, self._e_psi, float(st[IR]), float(st[IVX]), float(st[ITHETA]), float(st[IOMEGA]),
+               self._torque_motor, road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW),
+               self.spec.visibility]
+        seen = world.perceived()
+        for k in range(ob.N_VEHICLE_SLOTS):
+            if k < len(seen):
+                obs.append(1.0)
+                obs.extend(seen[k])
+            else:
+                obs.extend((0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        low, high = self._obs_low, self._obs_high
+        for i, v in enumerate(obs):     # 28 floats: plain Python is faster than np.clip here
+            if v < low[i]:
+                obs[i] = low[i]
+            elif v > high[i]:
+                obs[i] = high[i]
+        return np.array(obs, dtype=np.float32)
+
+    def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:
+        world = self.world
+        assert world is not None
+        rc = self.reward_config
+        lw = world.road.lane_width
+        e_y = self._e_y
+        d_lane = min(abs(e_y), abs(e_y - lw))
+        completed = 0.0
+        if e_y > 0.5 * lw:
+            self._overtaking = True
+        elif self._overtaking and world.truck is not None and self._s > world.truck.s:
+            self._overtaking = False
+            completed = 1.0
+        elif self._overtaking and e_y < 0.25 * lw:
+            self._overtaking = False     # aborted: back behind the truck
+        terms = {
+            "progress": rc.w_progress * ds / (self.spec.acc_set_speed * self._dt),
+            "lane": -rc.w_lane * d_lane * d_lane,
+            "effort": -rc.w_effort * (torque_driver / self.plant_config.arm.torque_max) ** 2,
+            "off_road": -rc.w_offroad * float(world.off_road),
+            "overtake": rc.w_overtake * completed,
+            "crash": -rc.w_crash * float(terminated),
+        }
+        return float(sum(terms.values())), terms
+
+    def _info(self, reward: float, mode: str, status: int, solve_ms: float, clipped: bool) -> dict[str, Any]:
+        world = self.world
+        assert world is not None
+        lam = self._authority
+        return {
+            "authority": lam, "torque_mpc": self._torque_mpc, "torque_motor": self._torque_motor,
+            "torque_driver": self._torque_driver, "steering_angle": float(self.plant.state[ITHETA]),
+            "e_y": self._e_y, "ttc": world.ttc, "dtc": world.dtc, "mode": mode, "nmpc_status": status,
+            "nmpc_ms": solve_ms, "crashed": bool(world.crashed), "road_departure": bool(world.road_departure),
+            "off_road": bool(world.off_road), "action_clipped": clipped, "t": self._t,
+        }
+
+    def _log_row(self, a: float, reward: float, lam: float, decision: ArbitrationDecision, t_start: float,
+                 t_end: float, status: int, solve_ms: float) -> None:
+        world = self.world
+        assert world is not None
+        st = self.plant.state
+        row = world.row()
+        row.update({
+            "t": self._t, "s": self._s, "e_y": self._e_y, "e_psi": self._e_psi, "v_x": float(st[IVX]),
+            "v_y": float(st[IVY]), "yaw_rate": float(st[IR]), "steering_angle": float(st[ITHETA]),
+            "steering_rate": float(st[IOMEGA]), "authority": lam, "torque_mpc": t_end,
+            "torque_mpc_rate": (t_end - t_start) / self._dt, "torque_motor": self._torque_motor,
+            "torque_driver": self._torque_driver, "mode": float(MODE_CODES[decision.mode]),
+            "ey_upper_min": float(np.min(decision.ey_upper)), "nmpc_status": float(status),
+            "nmpc_ms": solve_ms, "action": a, "reward": reward,
+        })
+        self.episode_log.append(row)
+
+    def episode_summary(self) -> dict[str, Any]:
+        """The episode's KPIs (sharedenv.kpi) plus ``r`` (return) and ``l`` (length), SB3-Monitor compatible."""
+        kpis = episode_kpis(self.episode_log, self.use_case, self.kpi_config).as_dict()
+        return {"r": self._return, "l": len(self.episode_log), **kpis}
+
+    # ------------------------------------------------------------------------------------------------ render
+    def render(self) -> np.ndarray | None:
+        """Draw the scene with overlays (λ, torques, TTC/DTC, mode, visibility); "rgb_array" returns HxWx3."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self.world is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        from sharedenv.render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.world.road, self.render_mode)
+        st = self.plant.state
+        overlay = {
+            "authority": self._authority, "torque_mpc": self._torque_mpc,
+            "torque_motor": self._torque_motor, "torque_driver": self._torque_driver,
+            "ttc": self.world.ttc, "dtc": self.world.dtc, "mode": self._mode,
+            "speed": float(st[IVX]), "visibility": self.spec.visibility, "t": self._t,
+        }
+        return self._renderer.render(self.world, (float(st[IX]), float(st[IY]), float(st[IPSI])), overlay)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------------------------------------ pickle
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        state["nmpc"] = None       # compiled handles are rebuilt from the on-disk cache
+        state["_nmpc_args"] = (self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
+                               self.nmpc.solver, self.nmpc.backend_requested)
+        state["_nmpc_warm"] = self.nmpc.get_warm_start() if hasattr(self.nmpc, "get_warm_start") else None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        args = state.pop("_nmpc_args")
+        warm = state.pop("_nmpc_warm")
+        self.__dict__.update(state)
+        cfg, veh, steer, solver, backend = args
+        self.nmpc = SharedSteeringNMPC(cfg, veh, steer, solver=solver, backend=backend)
+        if warm is not None:
+            self.nmpc.set_warm_start(warm)
+
+
+class CorrectiveEnv(SharedControlEnv):
+    """Corrective maneuver (paper Sec. IV.A): overtaking a slow truck in fog while oncoming cars appear.
+
+    Default arbitration ``fuzzy`` (three inputs e_y, ė_y, DTC to the oncoming car; λ ≤ 8 N·m); NMPC preset
+    ``corrective`` (Table 1). See :class:`SharedControlEnv` for spaces, reward and episode end.
+    """
+
+    use_case = "corrective"
+    default_arbitration = "fuzzy"
+
+
+class EvasiveEnv(SharedControlEnv):
+    """Evasive maneuver (paper Sec. IV.B): a motorcycle from the oncoming lane invades the ego lane.
+
+    Default arbitration ``rules`` (eq. 20-21: e_ymax(k) and λ ∈ {3, 12} N·m from the predicted distance to
+    the motorcycle); NMPC preset ``evasive`` (Table 1). See :class:`SharedControlEnv`.
+    """
+
+    use_case = "evasive"
+    default_arbitration = "rules"
+
+
+assert set(LOG_COLUMNS) >= {"authority", "torque_mpc", "mode"}
