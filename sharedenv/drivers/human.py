@@ -1,0 +1,472 @@
+"""Human drivers: keyboard and gamepad / steering wheel (pygame), real-time pacing, session logs, ``sharedenv
+play``.
+
+- Keyboard (:class:`KeyboardDriver`): arrow keys (or A / D) are bang-bang; :class:`KeyboardMapping` integrates
+  them into a smooth command: while a key is held the command moves at ``rate`` toward ±1, released it returns
+  to 0 at ``centering_rate`` (self-centring), both rate limits in full-scale units per second. P or SPACE
+  toggles pause, ESC (or closing the window) ends the session.
+- Gamepad / wheel (:class:`JoystickDriver`): one axis through :class:`JoystickMapping` (deadzone, gain,
+  invert); pygame's axis is −1 left / +1 right, the env's action is + left, so the default maps a = −axis.
+  Force feedback is outside pygame: the automation torque is shown on screen by the env's renderer.
+- :class:`RealTimePacer`: holds a 20 Hz loop to wall time with an injectable clock and sleep (tests use a
+  fake).
+- :class:`SessionLog`: every step's action, observation and an info subset, saved as ``.npz`` next to the
+  env's :class:`sharedenv.episode_log.EpisodeLog` (``<name>.episode.npz``), loadable by a study.
+
+Both drivers follow the driver protocol (``predict`` / ``reset``); the action is the normalised torque or
+intended wheel angle of the env's action mode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from sharedenv.config import ConfigError, _check_range, _positive
+from sharedenv.drivers.base import BaseDriver
+from sharedenv.episode_log import MODE_CODES, EpisodeLog, LogFormatError
+from sharedenv.observation import OBS_NAMES, OBS_SIZE
+
+__all__ = [
+    "KeyboardMapping", "KeyboardDriver", "JoystickMapping", "JoystickDriver", "RealTimePacer", "SessionLog",
+    "INFO_KEYS", "run_session", "add_parser",
+]
+
+INFO_KEYS = ("authority", "torque_mpc", "torque_motor", "torque_driver", "steering_angle", "e_y", "ttc",
+             "dtc", "mode", "nmpc_status", "crashed", "road_departure", "off_road")
+"""The env info entries a session log keeps every step (``mode`` stored as its MODE_CODES code)."""
+
+
+def _pygame() -> Any:
+    try:
+        import pygame
+    except ImportError as exc:  # pragma: no cover - highway-env depends on pygame-ce
+        raise ImportError("pygame is needed for human drivers: pip install pygame-ce") from exc
+    return pygame
+
+
+# ---------------------------------------------------------------------------------------------- keyboard
+@dataclasses.dataclass(frozen=True)
+class KeyboardMapping:
+    """Bang-bang keys -> smooth, rate-limited, self-centring command in [-1, 1]."""
+
+    rate: float = 1.5
+    """Rate at which a held key moves the command toward ±1 [full scale/s] (1.5: full lock in 0.67 s)."""
+    centering_rate: float = 2.5
+    """Rate at which the released command returns to 0 [full scale/s]."""
+    limit: float = 1.0
+    """Largest |command| the keys reach [-] (≤ 1)."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "rate", "centering_rate")
+        _check_range(self, "limit", 0.0, 1.0, low_open=True)
+
+    def update(self, command: float, left: bool, right: bool, dt: float) -> float:
+        """The next command after ``dt`` seconds with the keys held (left = +, both or none = centring)."""
+        if left != right:
+            target = self.limit if left else -self.limit
+            step = self.rate * dt
+        else:
+            target, step = 0.0, self.centering_rate * dt
+        return command + float(np.clip(target - command, -step, step))
+
+
+class KeyboardDriver(BaseDriver):
+    """Keyboard driver: reads pygame key events (and, with window focus, the key state), maps them smoothly.
+
+    Args:
+        mapping: key -> command mapping.
+        action_mode: the env's action mode (the command is the normalised torque or intended angle).
+        dt: control period [s].
+        event_source: returns the pending pygame events (default ``pygame.event.get``).
+        use_key_state: with keyboard focus, read held keys from ``pygame.key.get_pressed()`` instead of the
+            events (robust when a renderer consumes events); tests drive it with posted events only.
+    """
+
+    def __init__(self, mapping: KeyboardMapping | None = None, action_mode: str = "angle", dt: float = 0.05,
+                 event_source: Callable[[], Iterable[Any]] | None = None,
+                 use_key_state: bool = False) -> None:
+        super().__init__(action_mode)
+        self.mapping = mapping or KeyboardMapping()
+        self.dt = dt
+        self._pg = _pygame()
+        self._events = event_source or self._pg.event.get
+        self.use_key_state = use_key_state
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self._seed = seed
+        self.command = 0.0
+        self.held: set[str] = set()
+        self.paused = False
+        self.quit_requested = False
+        self._pause_was_down = False
+
+    def _key_name(self, key: int) -> str | None:
+        pg = self._pg
+        return {pg.K_LEFT: "left", pg.K_a: "left", pg.K_RIGHT: "right", pg.K_d: "right", pg.K_p: "pause",
+                pg.K_SPACE: "pause", pg.K_ESCAPE: "quit"}.get(key)
+
+    def poll(self) -> None:
+        """Process pending events (held keys, pause, quit)."""
+        pg = self._pg
+        state_mode = self.use_key_state and pg.display.get_init() and pg.key.get_focused()
+        for event in self._events():
+            if event.type == pg.QUIT:
+                self.quit_requested = True
+            elif event.type in (pg.KEYDOWN, pg.KEYUP):
+                name = self._key_name(event.key)
+                down = event.type == pg.KEYDOWN
+                if name == "quit" and down:
+                    self.quit_requested = True
+                elif name == "pause" and down and not state_mode:
+                    self.paused = not self.paused
+                elif name in ("left", "right"):
+                    (self.held.add if down else self.held.discard)(name)
+        if state_mode:
+            pressed = pg.key.get_pressed()
+            self.held = {n for n, keys in (("left", (pg.K_LEFT, pg.K_a)), ("right", (pg.K_RIGHT, pg.K_d)))
+                         if any(pressed[k] for k in keys)}
+            pause_down = pressed[pg.K_p] or pressed[pg.K_SPACE]
+            if pause_down and not self._pause_was_down:
+                self.paused = not self.paused
+            self._pause_was_down = bool(pause_down)
+            if pressed[pg.K_ESCAPE]:
+                self.quit_requested = True
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> float:
+        self.poll()
+        if not self.paused:
+            left, right = "left" in self.held, "right" in self.held
+            self.command = self.mapping.update(self.command, left, right, self.dt)
+        return self.command
+
+
+# ---------------------------------------------------------------------------------------------- joystick
+class JoystickLike(Protocol):
+    """What the joystick driver needs from a ``pygame.joystick.Joystick`` (a test passes a fake)."""
+
+    def get_axis(self, axis: int) -> float: ...
+
+    def get_button(self, button: int) -> bool: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class JoystickMapping:
+    """Axis -> command: a = clip(sign·gain·dz(axis), ±1), sign = −1 (pygame + is right, action + is left)."""
+
+    axis: int = 0
+    """Joystick axis index (0: left stick x on gamepads, the wheel on most wheels)."""
+    deadzone: float = 0.05
+    """|axis| below this reads 0; above it the remaining range is rescaled to [0, 1] [-]."""
+    gain: float = 1.0
+    """Multiplier after the deadzone [-]."""
+    invert: bool = False
+    """Flip the sign (for devices whose axis is + left)."""
+    pause_button: int = 7
+    """Button index that toggles pause (7: Start on XInput pads); −1 disables it."""
+    quit_button: int = 6
+    """Button index that ends the session (6: Back on XInput pads); −1 disables it."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.axis, int) or self.axis < 0:
+            raise ConfigError(f"JoystickMapping.axis = {self.axis!r}; allowed an integer ≥ 0")
+        _check_range(self, "deadzone", 0.0, 1.0, high_open=True)
+        _positive(self, "gain")
+
+    def map(self, value: float) -> float:
+        """The normalised command for a raw axis value in [-1, 1]."""
+        mag = abs(value)
+        shaped = 0.0
+        if mag > self.deadzone:
+            shaped = float(np.copysign((mag - self.deadzone) / (1.0 - self.deadzone), value))
+        sign = 1.0 if self.invert else -1.0
+        return float(np.clip(sign * self.gain * shaped, -1.0, 1.0))
+
+
+class JoystickDriver(BaseDriver):
+    """Gamepad / steering-wheel driver (pygame joystick API or any object with get_axis / get_button)."""
+
+    def __init__(self, joystick: JoystickLike | None = None, mapping: JoystickMapping | None = None,
+                 action_mode: str = "angle", event_source: Callable[[], Iterable[Any]] | None = None) -> None:
+        super().__init__(action_mode)
+        self._pg = _pygame()
+        if joystick is None:
+            self._pg.joystick.init()
+            if self._pg.joystick.get_count() == 0:
+                raise RuntimeError("no joystick / wheel found (pygame.joystick.get_count() == 0)")
+            joystick = self._pg.joystick.Joystick(0)
+        self.joystick = joystick
+        self.mapping = mapping or JoystickMapping()
+        self._events = event_source or self._pg.event.get
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self._seed = seed
+        self.paused = False
+        self.quit_requested = False
+        self._buttons_down: set[int] = set()
+
+    def poll(self) -> None:
+        """Pump events (window close, ESC) and read the pause / quit buttons (edge-triggered)."""
+        pg = self._pg
+        for event in self._events():
+            if event.type == pg.QUIT or (event.type == pg.KEYDOWN and event.key == pg.K_ESCAPE):
+                self.quit_requested = True
+        for button, action in ((self.mapping.pause_button, "pause"), (self.mapping.quit_button, "quit")):
+            if button < 0:
+                continue
+            down = bool(self.joystick.get_button(button))
+            if down and button not in self._buttons_down:
+                if action == "pause":
+                    self.paused = not self.paused
+                else:
+                    self.quit_requested = True
+            (self._buttons_down.add if down else self._buttons_down.discard)(button)
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> float:
+        self.poll()
+        return self.mapping.map(float(self.joystick.get_axis(self.mapping.axis)))
+
+
+# ---------------------------------------------------------------------------------------------- pacing
+class RealTimePacer:
+    """Keeps a loop at a fixed period in wall time (20 Hz by default).
+
+    ``wait()`` sleeps until the next tick. A step that overran by more than one period drops the missed ticks
+    (the schedule restarts from now, counted in ``overruns``) instead of rushing to catch up.
+    """
+
+    def __init__(self, period: float = 0.05, clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not period > 0:
+            raise ValueError(f"RealTimePacer.period = {period!r}; allowed > 0")
+        self.period = period
+        self._clock = clock
+        self._sleep = sleep
+        self.overruns = 0
+        self.ticks = 0
+        self._next: float | None = None
+
+    def start(self) -> None:
+        """(Re)start the schedule at the current time."""
+        self._next = self._clock() + self.period
+        self.ticks = 0
+
+    def wait(self) -> float:
+        """Sleep until the next tick; returns the time slept [s] (0 when late)."""
+        if self._next is None:
+            self.start()
+        assert self._next is not None
+        now = self._clock()
+        slept = 0.0
+        if now < self._next:
+            slept = self._next - now
+            self._sleep(slept)
+            self._next += self.period
+        elif now - self._next > self.period:
+            self.overruns += 1
+            self._next = now + self.period
+        else:
+            self._next += self.period
+        self.ticks += 1
+        return slept
+
+
+# ---------------------------------------------------------------------------------------------- session log
+def _info_value(key: str, value: Any) -> float:
+    if key == "mode":
+        return float(MODE_CODES.get(str(value), -1)) if not isinstance(value, (int, float)) else float(value)
+    if value is None:
+        return float("nan")
+    return float(value)
+
+
+class SessionLog:
+    """A recorded human session: per step t, action, observation, paused flag and INFO_KEYS; plus meta.
+
+    ``save(path)`` writes ``path`` (.npz: arrays + ``meta`` JSON) and, when an episode log is attached,
+    ``<stem>.episode.npz`` with :meth:`EpisodeLog.save`; ``load(path)`` reads both back.
+    """
+
+    def __init__(self, meta: Mapping[str, Any] | None = None) -> None:
+        self.meta: dict[str, Any] = dict(meta or {})
+        self.t: list[float] = []
+        self.action: list[float] = []
+        self.obs: list[np.ndarray] = []
+        self.info: dict[str, list[float]] = {k: [] for k in INFO_KEYS}
+        self.episode: EpisodeLog | None = None
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def record(self, t: float, action: float, obs: np.ndarray, info: Mapping[str, Any]) -> None:
+        """Append one env step (the observation after the step, the info it returned)."""
+        self.t.append(float(t))
+        self.action.append(float(action))
+        self.obs.append(np.asarray(obs, dtype=np.float32).reshape(OBS_SIZE).copy())
+        for k in INFO_KEYS:
+            self.info[k].append(_info_value(k, info.get(k)))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {"t": np.asarray(self.t, dtype=np.float64), "action": np.asarray(self.action, dtype=np.float64),
+               "obs": np.asarray(self.obs, dtype=np.float32).reshape(len(self.obs), OBS_SIZE)}
+        out.update({f"info_{k}": np.asarray(v, dtype=np.float64) for k, v in self.info.items()})
+        return out
+
+    @staticmethod
+    def episode_path(path: str | Path) -> Path:
+        path = Path(path)
+        return path.with_name(path.stem + ".episode.npz")
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = dict(self.meta, obs_names=list(OBS_NAMES), info_keys=list(INFO_KEYS))
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            meta_json = np.array(json.dumps(meta, sort_keys=True, default=str))
+            np.savez_compressed(fh, meta=meta_json, **self.arrays())
+        tmp.replace(path)
+        if self.episode is not None:
+            self.episode.save(self.episode_path(path))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> SessionLog:
+        """Read a session saved by :meth:`save` (and its episode log if present)."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                arrays = {k: data[k] for k in data.files if k != "meta"}
+        except (OSError, KeyError, ValueError) as exc:
+            problem = f"{type(exc).__name__}: {exc}"
+            raise LogFormatError(f"{path}: not a readable session log ({problem})") from None
+        log = cls({k: v for k, v in meta.items() if k not in ("obs_names", "info_keys")})
+        log.t = arrays["t"].tolist()
+        log.action = arrays["action"].tolist()
+        log.obs = list(arrays["obs"])
+        log.info = {k: arrays[f"info_{k}"].tolist() for k in meta["info_keys"]}
+        episode = cls.episode_path(path)
+        if episode.is_file():
+            log.episode = EpisodeLog.load(episode)
+        return log
+
+
+# ---------------------------------------------------------------------------------------------- session loop
+def run_session(env: Any, driver: Any, pacer: RealTimePacer | None = None, max_steps: int | None = None,
+                seed: int | None = None, log: SessionLog | None = None) -> SessionLog:
+    """Drive one episode with a (human) driver, paced in real time; pause freezes the env.
+
+    The driver's ``paused`` / ``quit_requested`` attributes (if any) are honoured after each ``predict``.
+    Returns the session log with the env's episode log attached (``env.unwrapped.episode_log``, if present).
+    """
+    log = log or SessionLog()
+    obs, _ = env.reset(seed=seed)
+    driver.reset(seed)
+    if pacer is not None:
+        pacer.start()
+    steps = 0
+    t = 0.0
+    dt = getattr(driver, "dt", 0.05)
+    while max_steps is None or steps < max_steps:
+        action, _ = driver.predict(obs)
+        if getattr(driver, "quit_requested", False):
+            break
+        if getattr(driver, "paused", False):
+            if getattr(env, "render_mode", None) == "human":
+                env.render()
+        else:
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            t += dt
+            log.record(t, float(np.asarray(action).reshape(-1)[0]), obs, info)
+            if terminated or truncated:
+                break
+        if pacer is not None:
+            pacer.wait()
+    episode = getattr(env.unwrapped, "episode_log", None)
+    if isinstance(episode, EpisodeLog):
+        log.episode = episode
+    log.meta.update(steps=steps, seed=seed, overruns=pacer.overruns if pacer else 0)
+    return log
+
+
+def _print_kpis(log: SessionLog) -> None:
+    kpis: Any = None
+    if log.episode is not None and len(log.episode):
+        try:
+            from sharedenv.kpi import episode_kpis
+        except ImportError:
+            episode_kpis = None
+        if episode_kpis is not None:
+            kpis = episode_kpis(log.episode)
+    if kpis is None:
+        print(f"session: {len(log)} steps (no KPI module available)")
+        return
+    items = kpis.items() if isinstance(kpis, Mapping) else dataclasses.asdict(kpis).items()
+    print("session KPIs:")
+    for key, value in items:
+        print(f"  {key:28s} {value}")
+
+
+def _play(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    import sharedenv  # noqa: F401  (registers the envs)
+
+    env_id = {"corrective": "sharedenv/Corrective-v0", "evasive": "sharedenv/Evasive-v0"}[args.use_case]
+    kwargs: dict[str, Any] = {"action_mode": args.action_mode, "render_mode": "human"}
+    if args.arbitration:
+        kwargs["arbitration"] = args.arbitration
+    if args.scenario:
+        kwargs["scenario"] = args.scenario
+    env = gym.make(env_id, **kwargs)
+    pg = _pygame()
+    pg.init()
+    driver: BaseDriver
+    if args.device == "keyboard":
+        driver = KeyboardDriver(action_mode=args.action_mode, use_key_state=True)
+    else:
+        mapping = JoystickMapping(axis=args.axis, deadzone=args.deadzone, gain=args.gain, invert=args.invert)
+        driver = JoystickDriver(mapping=mapping, action_mode=args.action_mode)
+    print(f"{env_id}: {args.device}; arrows / stick steer, P pauses, ESC quits")
+    log = SessionLog({"env_id": env_id, "device": args.device, "action_mode": args.action_mode,
+                      "arbitration": args.arbitration, "scenario": args.scenario})
+    try:
+        run_session(env, driver, RealTimePacer(0.05), max_steps=args.max_steps, seed=args.seed, log=log)
+    finally:
+        env.close()
+    if args.out:
+        print(f"session log: {log.save(args.out)}")
+    _print_kpis(log)
+    return 0
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``sharedenv play corrective|evasive``."""
+    p = subparsers.add_parser("play", help="drive a scenario yourself in real time (keyboard, gamepad)",
+                              description="Drive a scenario in real time with the automation in the loop.")
+    p.add_argument("use_case", choices=("corrective", "evasive"))
+    p.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
+    p.add_argument("--arbitration", default=None, help="manual | baseline | fixed:4.0 | fuzzy | rules")
+    p.add_argument("--action-mode", choices=("angle", "torque"), default="angle")
+    p.add_argument("--scenario", default=None, help="scenario name or TOML path")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="session log file (.npz); the episode log goes next to it")
+    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--axis", type=int, default=0, help="joystick axis")
+    p.add_argument("--deadzone", type=float, default=0.05)
+    p.add_argument("--gain", type=float, default=1.0)
+    p.add_argument("--invert", action="store_true")
+    p.set_defaults(func=_play)
+    return p
+

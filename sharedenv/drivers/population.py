@@ -1,0 +1,176 @@
+"""Driver populations: sampling scripted drivers from documented distributions, and storing them as TOML.
+
+Distributions (one draw per driver, in this order, from ``numpy.random.default_rng(seed)``):
+
+- reaction_time [s]: lognormal, median 1.0, σ_ln 0.3, clipped [0.6, 2.0] (Green 2000).
+- visual_delay [s]: uniform [0.1, 0.2] (cybernetic driver models, notes/drivers.md).
+- k_far, k_near, k_int: Salvucci & Gray (2004) values × a lognormal factor each (σ_ln 0.15, clipped
+  [0.7, 1.3]); a per-driver factor as in their code, the spread is an assumption.
+- lane_change_duration [s]: normal, mean 4.6, sd 0.8, clipped [3, 6] (Toledo & Zohar 2007).
+- gap_acceptance [s]: lognormal, median 3.0, σ_ln 0.25, clipped [2, 5] (assumption: fog bounds the
+  apparent gap).
+- safety_margin [s]: uniform [0.5, 1.5] (assumption).
+- compliance [-]: Beta(2, 2) (assumption: most drivers between yielding and resisting).
+- arm.K_arm [N·m/rad]: lognormal, median 10, σ_ln 0.3, clipped [5, 15] (Abbink, Mulder & Boer 2012: relaxed
+  arms 5-15).
+- arm.B_arm [N·m·s/rad]: uniform [0.5, 2.0] (Abbink et al. 2012; Pick & Cole 2006-08).
+
+Values are rounded to 3 decimals so the stored TOML reads well and round-trips exactly. The paper's protocol
+uses 8 drivers; ``agents/populations/default.toml`` holds ``sample_population(8, 2024)`` (regenerate it with
+``python -m sharedenv.drivers.population default 8 2024``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sharedenv.config import ArmParams, ConfigError, from_mapping
+from sharedenv.drivers.scripted import DriverParams
+
+__all__ = ["sample_population", "load_population", "population_toml", "population_dir", "DEFAULT_SEED"]
+
+DEFAULT_SEED = 2024
+"""Seed of the stored default population."""
+
+_TOP_KEYS = ("description", "seed", "driver")
+
+
+def _lognormal(rng: np.random.Generator, median: float, sigma: float, low: float, high: float) -> float:
+    return float(np.clip(median * np.exp(sigma * rng.standard_normal()), low, high))
+
+
+def _r(x: float) -> float:
+    return round(float(x), 3)
+
+
+def sample_population(n: int, seed: int, base: DriverParams | None = None) -> list[DriverParams]:
+    """Sample ``n`` scripted drivers (named D1..Dn) from the distributions in the module docstring.
+
+    Args:
+        n: number of drivers (≥ 1).
+        seed: seed of the numpy Generator; the same (n, seed) gives the same population, and the first k
+            drivers of a larger population equal the k-driver population.
+        base: the parameters that are not sampled (default: DriverParams()).
+    """
+    if not isinstance(n, int) or n < 1:
+        raise ValueError(f"sample_population: n = {n!r}; allowed an integer ≥ 1")
+    base = base or DriverParams()
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        gain = [_lognormal(rng, 1.0, 0.15, 0.7, 1.3) for _ in range(3)]
+        values = dict(
+            reaction_time=_lognormal(rng, 1.0, 0.3, 0.6, 2.0),
+            visual_delay=rng.uniform(0.1, 0.2),
+            k_far=base.k_far * gain[0], k_near=base.k_near * gain[1], k_int=base.k_int * gain[2],
+            lane_change_duration=float(np.clip(rng.normal(4.6, 0.8), 3.0, 6.0)),
+            gap_acceptance=_lognormal(rng, 3.0, 0.25, 2.0, 5.0),
+            safety_margin=rng.uniform(0.5, 1.5),
+            compliance=rng.beta(2.0, 2.0),
+        )
+        arm = ArmParams(K_arm=_r(_lognormal(rng, 10.0, 0.3, 5.0, 15.0)), B_arm=_r(rng.uniform(0.5, 2.0)),
+                        torque_max=base.arm.torque_max)
+        rounded = {k: _r(v) for k, v in values.items()}
+        out.append(dataclasses.replace(base, name=f"D{i + 1}", arm=arm, **rounded))
+    return out
+
+
+def population_dir() -> Path:
+    """The shipped populations folder (agents/populations, through the package's _data symlink)."""
+    return Path(str(importlib.resources.files("sharedenv") / "_data" / "agents" / "populations"))
+
+
+def load_population(name_or_path: str | Path) -> list[DriverParams]:
+    """Load a population by name (``"default"`` -> agents/populations/default.toml) or by path.
+
+    Raises:
+        ConfigError: file not found, invalid TOML, an unknown key, a wrong type or an out-of-range value; the
+            message names the file, the driver and the key.
+    """
+    path = Path(name_or_path)
+    if not path.is_file():
+        candidate = population_dir() / f"{name_or_path}.toml"
+        if not candidate.is_file():
+            shipped = sorted(p.stem for p in population_dir().glob("*.toml"))
+            raise ConfigError(f"{name_or_path}: no such population file or name; shipped: {shipped}")
+        path = candidate
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    unknown = sorted(set(data) - set(_TOP_KEYS))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key {unknown[0]!r}; allowed keys: {list(_TOP_KEYS)}")
+    drivers = data.get("driver")
+    if not isinstance(drivers, list) or not drivers:
+        raise ConfigError(f"{path}: expected at least one [[driver]] table")
+    out = []
+    for i, table in enumerate(drivers):
+        where = f"{path}: driver[{i}]"
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: expected a table")
+        out.append(from_mapping(DriverParams, table, where=where))
+    names = [d.name for d in out]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: driver names must be unique, got {names}")
+    return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def population_toml(drivers: Sequence[DriverParams], seed: int, description: str) -> str:
+    """The TOML text of a population (all fields written, nested [driver.arm] tables)."""
+    lines = [f"description = {_toml_value(description)}", f"seed = {seed}", ""]
+    for d in drivers:
+        lines.append("[[driver]]")
+        nested = []
+        for f in dataclasses.fields(d):
+            value = getattr(d, f.name)
+            if dataclasses.is_dataclass(value):
+                nested.append((f.name, value))
+            else:
+                lines.append(f"{f.name} = {_toml_value(value)}")
+        for name, value in nested:
+            lines.append(f"[driver.{name}]")
+            lines.extend(f"{g.name} = {_toml_value(getattr(value, g.name))}"
+                         for g in dataclasses.fields(value))
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _main(argv: Sequence[str]) -> int:
+    """``python -m sharedenv.drivers.population NAME N SEED``: (re)write agents/populations/NAME.toml."""
+    if len(argv) != 3:
+        print("usage: python -m sharedenv.drivers.population NAME N SEED", file=sys.stderr)
+        return 2
+    name, n, seed = argv[0], int(argv[1]), int(argv[2])
+    text = population_toml(
+        sample_population(n, seed), seed,
+        f"{n} scripted drivers sampled by sharedenv.drivers.population.sample_population({n}, {seed}); "
+        f"regenerate: python -m sharedenv.drivers.population {name} {n} {seed}")
+    path = population_dir() / f"{name}.toml"
+    path.write_text(text, encoding="utf-8")
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))
