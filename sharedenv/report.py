@@ -468,7 +468,8 @@ def _save(fig: Any, path: str | Path) -> Path:
 
 
 def plot_safety(kpis: Mapping[str, Any], path: str | Path) -> Path:
-    """Safety bars (Figs. 11, 15): % of events per outcome and road departures, per condition + the paper."""
+    """Safety bars (Figs. 11, 15): % of events per outcome and road departures, per condition + the paper
+    (the paper's "safe" bar is events − crashes − near misses − off-roads, i.e. assumes exclusive counts)."""
     plt = _pyplot()
     use_case, conds, ref = kpis["use_case"], kpis["conditions"], kpis["reference"]
     names = [ref] + sorted(n for n in conds if n != ref)
@@ -478,9 +479,9 @@ def plot_safety(kpis: Mapping[str, Any], path: str | Path) -> Path:
     for cond, label in (("baseline", "paper baseline"), ("shared", "paper SC")):
         p = paper[cond]
         safe = p["events"] - p["crashes"] - p["near_misses"] - p["off_roads"]
-        vals = {"crashes": p["crashes"], "near_misses": p["near_misses"], "off_roads": p["off_roads"],
-                "safe": safe, "road_departures": p["road_departures"]}
-        series[label] = [100.0 * vals[k] / p["events"] for k in keys]
+        counts = {"crashes": p["crashes"], "near_misses": p["near_misses"], "off_roads": p["off_roads"],
+                  "safe": safe, "road_departures": p["road_departures"]}
+        series[label] = [100.0 * counts[k] / p["events"] for k in keys]
     fig, ax = plt.subplots(figsize=(8.0, 4.0), dpi=100)
     width = 0.8 / len(series)
     x = np.arange(len(keys))
