@@ -70,11 +70,12 @@ _INF = math.inf
 
 
 def _finite_array(value: Any, name: str, horizon: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+    arr = value if type(value) is np.ndarray and value.dtype == np.float64 else np.asarray(value, np.float64)
     if arr.shape != (horizon + 1, 2):
         raise ValueError(f"ArbitrationContext.{name}: expected shape ({horizon + 1}, 2) "
                          f"(N+1 stages of (s, l)), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    # a finite sum proves all entries finite (cheap); otherwise check element-wise (the sum may overflow)
+    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
         raise ValueError(f"ArbitrationContext.{name} contains NaN or inf")
     return arr
 
@@ -471,11 +472,14 @@ class _FuzzyEngine:
         self.ey_s = [(i, *c) for i, c in enumerate(self.ey_c)]
         self.rate_s = [(i, *c) for i, c in enumerate(self.rate_c)]
         self.dtc_s = [(i, *c) for i, c in enumerate(self.dtc_c)]
-        # table[i][j][k] = (rule index, singleton, output label) or None
-        self.table: list[list[list[tuple[int, float, int] | None]]] = [
+        # table[i][j][k] = (singleton, output label) or None; both paths visit rules in (i, j, k) order
+        self.table: list[list[list[tuple[float, int] | None]]] = [
             [[None] * len(cfg.dtc_labels) for _ in cfg.rate_labels] for _ in cfg.ey_labels]
         for n, (i, j, k, o) in enumerate(self.rules):
-            self.table[i][j][k] = (n, self.z[n], o)
+            self.table[i][j][k] = (self.z[n], o)
+        order = sorted(range(len(self.rules)), key=lambda n: self.rules[n][:3])
+        self.rules = [self.rules[n] for n in order]
+        self.z = [self.z[n] for n in order]
 
     # -- scalar path -----------------------------------------------------------------------------------------
     @staticmethod
@@ -499,7 +503,24 @@ class _FuzzyEngine:
         arate = self._active(e_y_rate, self.rate_s)
         adtc = self._active(dtc, self.dtc_s)
         table = self.table
-        fired = []
+        if self.mamdani:
+            alpha = [0.0] * self.n_out
+            for i, a in aey:
+                row = table[i]
+                for j, b in arate:
+                    m = a if a < b else b
+                    cell = row[j]
+                    for k, c in adtc:
+                        rule = cell[k]
+                        if rule is not None:
+                            w = m if m < c else c
+                            if w > alpha[rule[1]]:
+                                alpha[rule[1]] = w
+            return float(self._centroid(np.array([alpha]))[0])
+        # Sugeno: Σ w·z / Σ w, summed in (e_y, ė_y, DTC) label order like the batched path (whose extra zero
+        # terms are exact no-ops), hence bitwise-equal results.
+        num = 0.0
+        den = 0.0
         for i, a in aey:
             row = table[i]
             for j, b in arate:
@@ -508,19 +529,9 @@ class _FuzzyEngine:
                 for k, c in adtc:
                     rule = cell[k]
                     if rule is not None:
-                        fired.append((rule[0], m if m < c else c, rule[1], rule[2]))
-        if self.mamdani:
-            alpha = [0.0] * self.n_out
-            for _, w, _, o in fired:
-                if w > alpha[o]:
-                    alpha[o] = w
-            return float(self._centroid(np.array([alpha]))[0])
-        fired.sort()  # rule order, as the batched sum (adding the batched path's zero terms is exact)
-        num = 0.0
-        den = 0.0
-        for _, w, z, _ in fired:
-            num += w * z
-            den += w
+                        w = m if m < c else c
+                        num += w * rule[0]
+                        den += w
         return num / den if den > 0.0 else self.fallback
 
     # -- batched path ----------------------------------------------------------------------------------------
@@ -670,9 +681,13 @@ def stage_distances(ego: np.ndarray, others: tuple[np.ndarray, ...] | list[np.nd
         ego: (N+1, 2) predicted ego (s, l).
         others: each (N+1, 2); empty → all +inf.
     """
-    d = np.full(ego.shape[0], _INF)
-    for o in others:
-        d = np.minimum(d, np.hypot(o[:, 0] - ego[:, 0], o[:, 1] - ego[:, 1]))
+    if not others:
+        return np.full(ego.shape[0], _INF)
+    diff = others[0] - ego
+    d: np.ndarray = np.hypot(diff[:, 0], diff[:, 1])
+    for o in others[1:]:
+        diff = o - ego
+        d = np.minimum(d, np.hypot(diff[:, 0], diff[:, 1]))
     return d
 
 
