@@ -1,31 +1,32 @@
-"""KPIs from an episode log: event detection, the paper's safety assessment (Tables 3-4) and KPIs beyond it.
+"""KPIs from an episode log: event detection, the paper's safety assessment (Tables 3-4), KPIs beyond it.
 
 Pure functions of an :class:`~sharedenv.episode_log.EpisodeLog` (numpy only), so simulated, replayed and
-recorded human sessions are scored alike. Conventions of the log: ``e_y`` is the ego centre's offset from the
-right-lane centre, + left [m]; missing distances / TTCs are ``inf``. All thresholds live in
+recorded human sessions are scored alike. Conventions of the log: ``e_y`` is the ego centre's offset from
+the right-lane centre, + left [m]; missing distances / TTCs are ``inf``. All thresholds live in
 :class:`KpiConfig`.
 
-Geometry. Lane width ``w_l`` (3.5 m), ego body width ``w_b`` (VehicleParams.width, 1.85 m). The ego body is
-inside the right lane while ``|e_y| <= e_in = w_l/2 - w_b/2`` (0.825 m by default).
+Geometry. Lane width ``w_l`` (3.5 m), ego body width ``w_b`` (VehicleParams.width, 1.85 m). The ego body
+is inside the right lane while ``|e_y| <= e_in = w_l/2 - w_b/2`` (0.825 m by default).
 
 Corrective use case — *correction event* (Table 3, KPI 1.1)
-    An *excursion* is a maximal run of steps with ``e_y > e_in`` (the body crosses the centre line) in which
-    ``e_y`` reaches ``attempt_ey`` (1.0 m: an overtake attempt, well beyond lane-keeping wander). The *return
-    step* ``k_r`` is the first step after the run (body back inside the right lane). The excursion is a
-    correction event when an oncoming vehicle is present (``oncoming_gap <= oncoming_range`` at some step of
-    the run) and either (a) it returned *before passing the truck*: a vehicle is still ahead in the ego lane
-    at ``k_r`` (``lead_gap[k_r]`` finite; a completed overtake ends in front of the truck, ``lead_gap`` inf),
-    or (b) it never returned and ended in a crash or a road departure. Other excursions (completed overtakes,
-    or an attempt still in the left lane when the log ends) are not events; completed ones are counted in
-    ``EpisodeKpis.overtakes_completed``. The event window runs from the first step of the excursion to ``k_r
-    + return_window`` (3 s), cut before the next excursion and at the log end.
+    An *excursion* is a maximal run of steps with ``e_y > e_in`` (the body crosses the centre line) in
+    which ``e_y`` reaches ``attempt_ey`` (1.0 m: an overtake attempt, well beyond lane-keeping wander).
+    The *return step* ``k_r`` is the first step after the run (body back inside the right lane). The
+    excursion is a correction event when an oncoming vehicle is present (``oncoming_gap <=
+    oncoming_range`` at some step of the run) and either (a) it returned *before passing the truck*: a
+    vehicle is still ahead in the ego lane at ``k_r`` (``lead_gap[k_r]`` finite; a completed overtake ends
+    in front of the truck, ``lead_gap`` inf), or (b) it never returned and ended in a crash or a road
+    departure. Other excursions (completed overtakes, or an attempt still in the left lane when the log
+    ends) are not events; completed ones are counted in ``EpisodeKpis.overtakes_completed``. The event
+    window runs from the first step of the excursion to ``k_r + return_window`` (3 s), cut before the next
+    excursion and at the log end.
 
-    * return TTC: ``oncoming_gap[k_r] / oncoming_closing_speed[k_r]`` (inf if not closing) — the time left to
-      the oncoming vehicle when the ego body cleared the oncoming lane. It is the log's TTC formula (gap /
-      closing speed) without its lateral-overlap condition, which no longer holds once the ego is back in its
-      lane.
-      An event that never returned (a crash or road departure in the oncoming lane) has no return step; its
-      TTC is the minimum of ``ttc_oncoming`` over the excursion (≈ 0 for a head-on crash).
+    * return TTC: ``oncoming_gap[k_r] / oncoming_closing_speed[k_r]`` (inf if not closing) — the time left
+      to the oncoming vehicle when the ego body cleared the oncoming lane. It is the log's TTC formula
+      (gap / closing speed) without its lateral-overlap condition, which no longer holds once the ego is
+      back in its lane. An event that never returned (a crash or road departure in the oncoming lane) has
+      no return step; its TTC is the minimum of ``ttc_oncoming`` over the excursion (≈ 0 for a head-on
+      crash).
     * DTC: the minimum of ``dtc_oncoming`` over the window.
     * lateral deviation ("when returning"): ``max |e_y|`` over ``[k_r, window end]`` (the overshoot to the
       right; ``|e_y[k_r]| <= e_in < 1 m`` by construction). Undefined (None) when the ego never returned.
@@ -34,18 +35,20 @@ Corrective use case — *correction event* (Table 3, KPI 1.1)
 Evasive use case — *evasion event* (Table 4, KPI 2.1)
     An *invasion* is a maximal run of steps with the motorcycle inside the ego lane (``|moto_e_y| <
     invasion_band``, 1.75 m = w_l/2: its centre over the centre line) and within range (``dtc_moto <=
-    invasion_range``, 50 m: the distance at which the paper's evasive constraint activates); runs separated
-    by less than ``merge_gap`` (0.5 s) are one invasion. Each invasion is one event. The log has no signed
-    longitudinal distance to the motorcycle, so "ahead" is not checked: in the evasive scenario the
-    motorcycle approaches from ahead. The window runs from the first step of the invasion to its last step +
-    ``return_window``, cut before the next invasion and at the log end.
+    invasion_range``, 50 m: the distance at which the paper's evasive constraint activates); runs
+    separated by less than ``merge_gap`` (0.5 s) are one invasion. Each invasion is one event. The log has
+    no signed longitudinal distance to the motorcycle, so "ahead" is not checked: in the evasive scenario
+    the motorcycle approaches from ahead. The window runs from the first step of the invasion to its last
+    step + ``return_window``, cut before the next invasion and at the log end.
 
     * DTC: the minimum of ``dtc_moto`` over the window; near miss: ``0 < DTC < near_miss_dtc`` (0.2 m).
-    * TTC: the minimum of ``ttc`` over the window (reported; TTC is "too low to interpret" here, Sec. VI.B).
+    * TTC: the minimum of ``ttc`` over the window (reported; TTC is "too low to interpret" here, Sec.
+      VI.B).
     * lateral deviation: ``max |e_y|`` over the window.
 
 Both use cases
-    * crash: ``crashed`` set at any step of the window, or DTC <= 0.
+    * crash: ``crashed`` set at any step of the window, or DTC <= 0; ``crash_target`` is "oncoming" /
+      "motorcycle" when that DTC reached 0, else "other" (the log does not name the partner; e.g. the truck).
     * road departure: ``road_departure`` set at any step of the window (the body left the road; the
       simulation stops). Reported separately (KPI 1.4 / 2.4), not part of the outcome.
     * off-road (paper: "a deviation from the centre of the lane greater than 1 m"): lateral deviation >
@@ -180,6 +183,8 @@ class EventKpis:
     t_return: float
     """Corrective: time of the return step; evasive: last step of the invasion [s] (inf: never returned)."""
     crash: bool
+    crash_target: str
+    """"" (no crash), "oncoming" / "motorcycle" (the use case's DTC reached 0) or "other" (e.g. the truck)."""
     near_miss: bool
     off_road: bool
     road_departure: bool
@@ -310,10 +315,13 @@ def _event(log: EpisodeLog, use_case: str, config: KpiConfig, index: int, start:
         lat = float(np.abs(e_y[w]).max())
         near = 0.0 < dtc < config.near_miss_dtc
     t = log["t"]
+    crash = bool(log["crashed"][w].any() or dtc <= 0.0)
+    target = "" if not crash else ("other" if dtc > 0.0 else
+                                   ("oncoming" if use_case == "corrective" else "motorcycle"))
     return EventKpis(
         use_case=use_case, index=index, t_start=float(t[start]), t_end=float(t[end]),
         t_return=float(t[k_ret]) if k_ret is not None else math.inf,
-        crash=bool(log["crashed"][w].any() or dtc <= 0.0),
+        crash=crash, crash_target=target,
         near_miss=bool(near),
         off_road=bool(math.isfinite(lat) and lat > config.off_road_deviation),
         road_departure=bool(log["road_departure"][w].any()),

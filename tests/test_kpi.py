@@ -94,7 +94,7 @@ def test_priority_near_miss_over_off_road_and_crash_over_all() -> None:
     crashed = np.zeros(len(PRE + OUT) + 2 + 80)
     crashed[K_RET + 1] = 1.0
     (ev,) = events(corrective_log([0.4, -1.3], gap_at_return=5.0, crashed=crashed), "corrective")
-    assert ev.crash and ev.outcome == "crash"
+    assert ev.crash and ev.outcome == "crash" and ev.crash_target == "other"  # oncoming DTC stayed > 0
 
 
 def test_corrective_unreturned_crash() -> None:
@@ -108,7 +108,7 @@ def test_corrective_unreturned_crash() -> None:
     log = make_log(n, e_y=e_y, oncoming_gap=dtc, oncoming_closing_speed=40.0, dtc_oncoming=dtc,
                    ttc_oncoming=ttc, crashed=crashed)
     (ev,) = events(log, "corrective")
-    assert ev.outcome == "crash" and ev.dtc == 0.0
+    assert ev.outcome == "crash" and ev.dtc == 0.0 and ev.crash_target == "oncoming"
     assert ev.ttc == 0.0 and ev.lateral_deviation == INF and ev.t_return == INF
     d = ev.as_dict()
     assert d["t_return"] is None and d["lateral_deviation"] is None and d["outcome"] == "crash"
@@ -191,7 +191,7 @@ def test_evasive_contact_is_crash() -> None:
     cols = {k: log[k] for k in LOG_COLUMNS}
     cols["dtc_moto"] = dtc
     (ev,) = events(EpisodeLog.from_columns(cols), "evasive")
-    assert ev.dtc == 0.0 and ev.crash
+    assert ev.dtc == 0.0 and ev.crash and ev.crash_target == "motorcycle"
 
 
 def test_evasive_no_event_and_merge() -> None:

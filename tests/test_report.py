@@ -28,7 +28,8 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 def event(i: int, ttc: float, lat: float, crash: bool = False, departure: bool = False) -> EventKpis:
     return EventKpis(use_case="corrective", index=i, t_start=10.0 + i, t_end=14.0 + i, t_return=11.0 + i,
-                     crash=crash, near_miss=ttc < 0.2, off_road=lat > 1.0, road_departure=departure,
+                     crash=crash, crash_target="oncoming" if crash else "", near_miss=ttc < 0.2,
+                     off_road=lat > 1.0, road_departure=departure,
                      left_pavement=departure, ttc=ttc, dtc=5.0 * ttc, lateral_deviation=lat,
                      max_abs_e_y=3.0, peak_e_y=3.0)
 
