@@ -4,9 +4,9 @@ Input: per condition, a sequence of :class:`EpisodeRecord` (driver id, event see
 Records are sorted by (driver, seed) before anything is computed, so the output does not depend on the
 order in which a process pool returned them.
 
-kpis.json (:func:`build_kpis`, :func:`kpis_json`) — ``{"use_case", "reference", "conditions": {name:
-{...}}, "tests": {"<name>_vs_<reference>": {...}}}``, keys sorted, floats rounded to ``digits`` (6)
-decimals, non-finite -> null. Per condition:
+kpis.json (:func:`build_kpis`, :func:`kpis_json`) — ``{"use_case", "reference", "kpi_config" (the
+thresholds used), "conditions": {name: {...}}, "tests": {"<name>_vs_<reference>": {...}}}``, keys sorted,
+floats rounded to ``digits`` (6) decimals, non-finite -> null. Per condition:
 
 * ``counts`` (Tables 3/4): events, crashes, near_misses, road_departures, off_roads, safe (near misses,
   off-roads and safe are exclusive outcomes by priority crash > near miss > off-road > safe),
@@ -277,6 +277,7 @@ def build_kpis(results: Mapping[str, Sequence[EpisodeRecord]], use_case: str, re
     doc = {
         "use_case": use_case,
         "reference": ref,
+        "kpi_config": dataclasses.asdict(config),
         "conditions": {name: _condition(recs, use_case, config) for name, recs in data.items()},
         "tests": {f"{name}_vs_{ref}": _tests(data[ref], recs, use_case)
                   for name, recs in data.items() if name != ref},

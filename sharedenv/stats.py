@@ -98,12 +98,13 @@ def _dropped(n: int) -> str:
 def _signed_rank_exact_p(ranks2: np.ndarray, w2: int) -> float:
     """Two-sided exact p of W+ given doubled (integer) mid-ranks ``ranks2`` and the observed doubled W+."""
     total = int(ranks2.sum())
-    counts = np.zeros(total + 1, dtype=float)
-    counts[0] = 1.0
-    for r in ranks2:
+    prob = np.zeros(total + 1, dtype=float)
+    prob[0] = 1.0
+    for r in ranks2:  # each rank joins W+ with probability 1/2 under H0 (probabilities: no 2^n overflow)
         r = int(r)
-        counts[r:] = counts[r:] + counts[:total + 1 - r].copy()
-    prob = counts / counts.sum()
+        shifted = np.zeros_like(prob)
+        shifted[r:] = prob[:total + 1 - r]
+        prob = 0.5 * (prob + shifted)
     lower = float(prob[:w2 + 1].sum())
     upper = float(prob[w2:].sum())
     return min(1.0, 2.0 * min(lower, upper))

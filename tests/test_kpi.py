@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import subprocess
 import sys
 
@@ -288,3 +289,8 @@ def test_layer_two_works_without_gymnasium() -> None:
             "import sharedenv.kpi; print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "ok"
+
+
+def test_kpis_pickle_round_trip() -> None:  # results travel back from process-pool workers
+    ep = episode_kpis(corrective_log([0.5, -0.3]), "corrective")
+    assert pickle.loads(pickle.dumps(ep)) == ep

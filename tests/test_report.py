@@ -59,7 +59,8 @@ def study() -> dict[str, list[EpisodeRecord]]:
 
 def test_kpis_counts_and_structure() -> None:
     k = build_kpis(study(), "corrective")
-    assert set(k) == {"use_case", "reference", "conditions", "tests"} and k["reference"] == "baseline"
+    assert set(k) == {"use_case", "reference", "kpi_config", "conditions", "tests"}
+    assert k["reference"] == "baseline" and k["kpi_config"]["near_miss_ttc"] == 0.2
     b, s = k["conditions"]["baseline"], k["conditions"]["shared"]
     assert b["counts"] == {"events": 16, "crashes": 1, "near_misses": 8, "road_departures": 0, "off_roads": 0,
                            "safe": 7, "off_road_any": 0}
