@@ -279,9 +279,13 @@ class EpisodeKpis:
 
 # ------------------------------------------------------------------------------------------------ helpers
 
-def _check_use_case(use_case: str) -> None:
-    if use_case not in USE_CASES:
-        raise ValueError(f"use_case = {use_case!r}; allowed one of {USE_CASES}")
+def _use_case(log: EpisodeLog, use_case: str | None) -> str:
+    """The given use case, else ``log.meta["use_case"]`` (set by the env); validated."""
+    uc = use_case if use_case is not None else log.meta.get("use_case")
+    if uc not in USE_CASES:
+        where = "" if use_case is not None else " (from log.meta['use_case'])"
+        raise ValueError(f"use_case = {uc!r}{where}; allowed one of {USE_CASES}")
+    return str(uc)
 
 
 def _step_dt(log: EpisodeLog, config: KpiConfig) -> float:
@@ -385,9 +389,10 @@ def _evasive(log: EpisodeLog, config: KpiConfig) -> list[EventKpis]:
 
 # ------------------------------------------------------------------------------------------------ public API
 
-def events(log: EpisodeLog, use_case: str, config: KpiConfig = KpiConfig()) -> list[EventKpis]:
-    """Detect and classify the correction (corrective) or evasion (evasive) events of one episode."""
-    _check_use_case(use_case)
+def events(log: EpisodeLog, use_case: str | None = None, config: KpiConfig = KpiConfig()) -> list[EventKpis]:
+    """Detect and classify the correction (corrective) or evasion (evasive) events of one episode
+    (``use_case`` None: taken from ``log.meta["use_case"]``)."""
+    use_case = _use_case(log, use_case)
     if len(log) == 0:
         return []
     if use_case == "corrective":
@@ -407,9 +412,11 @@ def time_to_lane_crossing(log: EpisodeLog, config: KpiConfig = KpiConfig()) -> n
     return tlc
 
 
-def episode_kpis(log: EpisodeLog, use_case: str, config: KpiConfig = KpiConfig()) -> EpisodeKpis:
-    """All reproducible KPIs of one episode (events + per-episode KPIs); no wall-clock numbers."""
-    _check_use_case(use_case)
+def episode_kpis(log: EpisodeLog, use_case: str | None = None,
+                 config: KpiConfig = KpiConfig()) -> EpisodeKpis:
+    """All reproducible KPIs of one episode (events + per-episode KPIs); no wall-clock numbers
+    (``use_case`` None: taken from ``log.meta["use_case"]``)."""
+    use_case = _use_case(log, use_case)
     n = len(log)
     dt = _step_dt(log, config)
     if n and use_case == "corrective":

@@ -274,6 +274,10 @@ def test_empty_log_and_bad_use_case() -> None:
     assert ep.events == () and ep.duration == 0.0 and ep.tlc_min == INF
     with pytest.raises(ValueError, match="use_case"):
         events(make_log(3), "overtake")
+    with pytest.raises(ValueError, match=r"log.meta\['use_case'\]"):
+        episode_kpis(make_log(3))
+    log = EpisodeLog.from_columns(make_log(3).columns, meta={"use_case": "evasive"})
+    assert episode_kpis(log).use_case == "evasive"
 
 
 def test_config_validation() -> None:
