@@ -1,17 +1,19 @@
-"""The two-way road: fast analytic geometry of the right-lane centre line, classification, a highway-env network.
+"""The two-way road: analytic geometry of the right-lane centre line, classification, a highway-env network.
 
-Frames. World coordinates (x, y) [m] with headings [rad] counter-clockwise from +x (highway-env's frame). Road
-coordinates (s, l): ``s`` is the arc length along the centre line of the right (ego-direction) lane [m] and ``l``
-the signed offset from that centre line, positive to the left, i.e. towards the oncoming lane [m]. The left-lane
-centre is at ``l = lane_width`` (+3.5 m), the paved lanes span ``[-lane_width/2, 1.5·lane_width]``
-(= [-1.75, 5.25] m) and a paved shoulder of ``shoulder_width`` lies outside each outer lane line; the road edge is
-the outer edge of the shoulder.
+Frames. World coordinates (x, y) [m] with headings [rad] counter-clockwise from +x (highway-env's frame).
+Road coordinates (s, l): ``s`` is the arc length along the centre line of the right (ego-direction) lane [m]
+and ``l`` the signed offset from that centre line, positive to the left, i.e. towards the oncoming lane [m].
+The left-lane centre is at ``l = lane_width`` (+3.5 m), the paved lanes span
+``[-lane_width/2, 1.5·lane_width]`` (= [-1.75, 5.25] m) and a paved shoulder of ``shoulder_width`` lies
+outside each outer lane line; the road edge is the outer edge of the shoulder.
 
-The centre line is a chain of tangent-continuous pieces of constant curvature (straight lines and circular arcs),
-given as ``(length, curvature)`` segments; the part of the road after the listed segments is straight. Curvature
-is positive for a left turn [1/m]. All hot-path methods use plain Python floats and ``math`` (numpy is slower for
-scalar calls); highway-env is imported lazily and only to build a :class:`RoadNetwork` for rendering.
+The centre line is a chain of tangent-continuous pieces of constant curvature (straight lines and circular
+arcs), given as ``(length, curvature)`` segments; the road after the listed segments is straight. Curvature
+is positive for a left turn [1/m]. All hot-path methods use plain Python floats and ``math`` (numpy is
+slower for scalar calls); highway-env is imported lazily, only to build a ``RoadNetwork`` for rendering.
 """
+
+# ruff: noqa: E741  (``l`` is the lateral road coordinate throughout, as in the paper's notation)
 
 from __future__ import annotations
 
@@ -27,6 +29,8 @@ from sharedenv.config import ConfigError, _check_range
 __all__ = ["RoadConfig", "TwoWayRoad"]
 
 _TWO_PI = 2.0 * math.pi
+_BAND = 50.0
+"""Half width of the band around the centre line where projections are trusted [m] (to_road picks pieces)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,7 +44,7 @@ class RoadConfig:
     length: float = 3000.0
     """Total length of the road along the right-lane centre line [m]."""
     segments: tuple[tuple[float, ...], ...] = ()
-    """Curvature profile: ``(length [m], curvature [1/m], + left)`` pieces from s = 0; the rest is straight."""
+    """Curvature profile: ``(length [m], curvature [1/m], + left)`` pieces from s = 0; the rest straight."""
 
     def __post_init__(self) -> None:
         _check_range(self, "lane_width", 2.0, 6.0)
@@ -55,13 +59,15 @@ class RoadConfig:
                 raise ConfigError(f"RoadConfig.segments[{i}] = {seg!r}: expected (length, curvature)")
             seg_len, kappa = seg
             if not (math.isfinite(seg_len) and seg_len > 0.0):
-                raise ConfigError(f"RoadConfig.segments[{i}] length = {seg_len!r} is out of range; allowed (0, inf)")
+                raise ConfigError(
+                    f"RoadConfig.segments[{i}] length = {seg_len!r} is out of range; allowed (0, inf)")
             if not (math.isfinite(kappa) and abs(kappa) <= kappa_max):
                 raise ConfigError(
                     f"RoadConfig.segments[{i}] curvature = {kappa!r} is out of range; allowed "
                     f"[{-kappa_max:.4g}, {kappa_max:.4g}] 1/m (radius ≥ 2 × the road half-extent)")
             if abs(kappa * seg_len) >= _TWO_PI:
-                raise ConfigError(f"RoadConfig.segments[{i}] turns by {kappa * seg_len!r} rad; allowed (-2π, 2π)")
+                raise ConfigError(
+                    f"RoadConfig.segments[{i}] turns by {kappa * seg_len!r} rad; allowed (-2π, 2π)")
             total += seg_len
         if total > self.length + 1e-9:
             raise ConfigError(
@@ -159,7 +165,7 @@ class TwoWayRoad:
             s = s0 + dx * c + dy * sn
             l = -dx * sn + dy * c
             h = h0
-            miss = 0.0
+            miss = max(0.0, abs(l) - _BAND) * 1e6  # far beside a straight piece: another piece is nearer
         else:
             dx, dy = x - cx, y - cy
             dist = math.hypot(dx, dy)
@@ -174,7 +180,7 @@ class TwoWayRoad:
             h = h_mid + dh
             s = 0.5 * (s0 + s1) + dh / kappa
             # beyond half the radius (towards the centre or past it) the arc is not the right projection
-            miss = max(0.0, abs(l) * abs(kappa) - 0.5) * 1e6
+            miss = max(0.0, abs(l) - min(0.5 / abs(kappa), _BAND)) * 1e6
         if s < s0:
             miss += s0 - s
         elif s > s1:
@@ -251,7 +257,7 @@ class TwoWayRoad:
                             width=width, line_types=line_types)
 
     def lane_piece(self, index: int, offset: float = 0.0, reverse: bool = False) -> Any:
-        """A highway-env lane following piece ``index`` at lateral ``offset`` [m] (for tests and rendering)."""
+        """A highway-env lane along piece ``index`` at lateral ``offset`` [m] (for tests and rendering)."""
         from highway_env.road.lane import LineType
 
         lt = (LineType.NONE, LineType.NONE)
@@ -261,8 +267,9 @@ class TwoWayRoad:
     def network(self) -> Any:
         """highway-env ``RoadNetwork`` of this road (built on first use; rendering only).
 
-        Edges ``("p{i}", "p{i+1}")`` carry the ego lane (index 0), the oncoming lane (1) and the two shoulders
-        (2 right, 3 left) of piece i; edges ``("q{i+1}", "q{i}")`` carry the oncoming lane in its own direction.
+        Edges ``("p{i}", "p{i+1}")`` carry the ego lane (index 0), the oncoming lane (1) and the two
+        shoulders (2 right, 3 left) of piece i; edges ``("q{i+1}", "q{i}")`` carry the oncoming lane in its
+        own direction.
         """
         if self._network is None:
             from highway_env.road.lane import LineType

@@ -1,9 +1,10 @@
 """Scenarios: validated configuration (scenarios/*.toml), per-episode sampling, the ACC law and the world.
 
-A :class:`ScenarioConfig` describes a maneuver (paper Sec. V-VI) with randomisation ranges; :func:`sample_episode`
-draws one episode's event parameters (an :class:`EpisodeSpec`) from a ``numpy.random.Generator``; a
-:class:`World` holds the road and the traffic of one episode, advances it and answers the env's queries in plain
-floats. Scenario files are found by name in the package data (``sharedenv/_data/scenarios``) or by path.
+A :class:`ScenarioConfig` describes a maneuver (paper Sec. V-VI) with randomisation ranges;
+:func:`sample_episode` draws one episode's event parameters (an :class:`EpisodeSpec`) from a
+``numpy.random.Generator``; a :class:`World` holds the road and the traffic of one episode, advances it and
+answers the env's queries in plain floats. Scenario files are found by name in the package data
+(``sharedenv/_data/scenarios``) or by path.
 
 Ranges are ``[low, high]`` arrays in TOML, drawn uniformly; ``[x, x]`` fixes a value.
 """
@@ -39,7 +40,8 @@ def _check_interval(obj: object, name: str, low: float, high: float) -> None:
     cls = type(obj).__name__
     allowed = f"[a, b] with {low} ≤ a ≤ b ≤ {high}"
     ok = (isinstance(value, tuple) and len(value) == 2
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value))
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                  for v in value))
     if not ok or not (low <= value[0] <= value[1] <= high):
         raise ConfigError(f"{cls}.{name} = {value!r} is out of range; allowed {allowed}")
 
@@ -155,7 +157,8 @@ class OncomingConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.count, int) or isinstance(self.count, bool) or not 0 <= self.count <= 20:
-            raise ConfigError(f"OncomingConfig.count = {self.count!r} is out of range; allowed an integer in [0, 20]")
+            raise ConfigError(
+                f"OncomingConfig.count = {self.count!r} is out of range; allowed an integer in [0, 20]")
         _check_interval(self, "speed", 0.5, 60.0)
         _check_interval(self, "first_meet", -100.0, 600.0)
         _check_interval(self, "headway", 0.0, 600.0)
@@ -203,7 +206,7 @@ class MotorcycleConfig:
 
 @dataclasses.dataclass(frozen=True)
 class DriverConfig:
-    """What the driver sees and intends (the policy outside the env decides; these are cues and the schedule)."""
+    """What the driver sees and intends (the policy outside the env decides: cues and the schedule)."""
 
     visibility: Range = (80.0, 200.0)
     """Driver's visibility distance (fog): vehicles whose body distance exceeds it are not observed [m]."""
@@ -229,7 +232,7 @@ class ScenarioConfig:
     name: str = "corrective"
     """Scenario name (logs, file name)."""
     use_case: str = "corrective"
-    """"corrective" (paper Sec. IV.A, V.A) or "evasive" (Sec. IV.B, V.B): picks the NMPC preset and arbitration."""
+    """"corrective" (paper Sec. IV.A, V.A) or "evasive" (Sec. IV.B, V.B): NMPC preset and arbitration."""
     description: str = ""
     """One line for humans."""
     duration: float = 40.0
@@ -289,7 +292,8 @@ def load_scenario(spec: str | Path | Mapping[str, Any] | ScenarioConfig = "corre
     if isinstance(spec, str) and not spec.endswith(".toml") and "/" not in spec and "\\" not in spec:
         entry = _scenario_dir() / f"{spec}.toml"
         if not entry.is_file():
-            raise ConfigError(f"unknown scenario {spec!r}; shipped scenarios: {scenario_names()} (or pass a path)")
+            raise ConfigError(
+                f"unknown scenario {spec!r}; shipped scenarios: {scenario_names()} (or pass a path)")
         with resources.as_file(entry) as p:
             return load_toml(ScenarioConfig, p, overrides)
     return load_toml(ScenarioConfig, path, overrides)
@@ -310,8 +314,8 @@ def acc_acceleration(v_ego: float, v_set: float, gap: float, v_lead: float, para
     """Constant-time-gap ACC: longitudinal acceleration command a_x [m/s²].
 
     a_cruise = k_speed·(v_set − v_ego);  a_follow = k_gap·(gap − (standstill_gap + time_gap·v_ego))
-    + k_rel·(v_lead − v_ego);  a_x = clip(min(a_cruise, a_follow), a_min, a_max). With no lead (gap = inf) only
-    a_cruise acts. Equilibrium behind a lead at speed v_lead < v_set: v_ego = v_lead, gap = s0 + T·v_lead.
+    + k_rel·(v_lead − v_ego);  a_x = clip(min(a_cruise, a_follow), a_min, a_max). With no lead (gap = inf)
+    only a_cruise acts. Equilibrium behind a lead at v_lead < v_set: v_ego = v_lead, gap = s0 + T·v_lead.
 
     Args:
         v_ego: ego speed [m/s]; v_set: set speed [m/s]; gap: bumper gap to the lead [m] (inf: none);
@@ -429,7 +433,7 @@ def sample_episode(config: ScenarioConfig, rng: np.random.Generator, ego_length:
     """Draw one episode's parameters from the scenario's ranges (reproducible for a seeded Generator).
 
     Oncoming cars and the motorcycle are placed so that they meet the ego at their sampled times along the
-    nominal ego trajectory (ACC in its lane; a driver who overtakes shifts the meeting by well under a second).
+    nominal ego trajectory (ACC in its lane; a driver who overtakes shifts the meeting by under a second).
     """
     c = config
     ego_speed0 = _draw(rng, c.ego.speed)
@@ -489,18 +493,22 @@ def sample_episode(config: ScenarioConfig, rng: np.random.Generator, ego_length:
 _INF = math.inf
 
 
+def _abs_ds(row: tuple[float, ...]) -> float:
+    return abs(row[0])
+
+
 class World:
     """Road + traffic of one episode; advances the traffic and answers the env's queries in plain floats.
 
-    After :meth:`update` (or :meth:`step`) these attributes hold the situation for the given ego state (names as
-    the log columns of :mod:`sharedenv.episode_log`): ``lead_gap``, ``lead_speed``, ``oncoming_gap``,
+    After :meth:`update` (or :meth:`step`) these attributes hold the situation for the given ego state (names
+    as the log columns of :mod:`sharedenv.episode_log`): ``lead_gap``, ``lead_speed``, ``oncoming_gap``,
     ``oncoming_closing_speed``, ``oncoming_visible``, ``ttc``, ``ttc_oncoming``, ``dtc``, ``dtc_oncoming``,
     ``dtc_moto``, ``dtc_lead``, ``moto_e_y``, ``crashed``, ``off_road``, ``road_departure``; per road user
     (aligned with ``users``) ``dtcs`` [m] and ``ttcs`` [s].
 
     Lead = nearest same-direction user ahead whose body overlaps the ego's current lane (lane 0 if
-    e_y < lane_width/2, else lane 1). Oncoming = oncoming cars (not the motorcycle); ``oncoming_*`` refer to the
-    nearest one whose centre is ahead of the ego's centre, ``dtc_oncoming`` to the nearest at all.
+    e_y < lane_width/2, else lane 1). Oncoming = oncoming cars (not the motorcycle); ``oncoming_*`` refer to
+    the nearest one whose centre is ahead of the ego's centre, ``dtc_oncoming`` to the nearest at all.
     """
 
     EXACT_WITHIN = 20.0
@@ -524,8 +532,8 @@ class World:
         self.truck: Truck | None = None
         if spec.truck_enabled:
             tc = c.truck
-            idm = (IdmParams(spec.truck_speed, tc.idm_time_gap, tc.idm_standstill, tc.idm_a_max, tc.idm_b_comf)
-                   if tc.model == "idm" else None)
+            idm = (IdmParams(spec.truck_speed, tc.idm_time_gap, tc.idm_standstill, tc.idm_a_max,
+                             tc.idm_b_comf) if tc.model == "idm" else None)
             self.truck = Truck(spec.truck_s0, spec.truck_speed, 0.0, tc.length, tc.width, idm, lw)
         self.oncoming = [OncomingCar(s, v, lw, c.oncoming.length, c.oncoming.width)
                          for s, v in zip(spec.oncoming_s0, spec.oncoming_speed, strict=True)]
@@ -545,8 +553,10 @@ class World:
         """Advance the traffic by ``dt`` [s] and update the queries for the ego's new state.
 
         Args:
-            dt: period [s] (one control step, 0.05 s). ego_s, ego_l: ego centre in road coordinates at the end of
-            the period [m]; ego_speed: its speed [m/s]; ego_heading: its heading error to the lane [rad].
+            dt: period [s] (one control step, 0.05 s).
+            ego_s, ego_l: ego centre in road coordinates at the end of the period [m].
+            ego_speed: its speed [m/s].
+            ego_heading: its heading error to the lane [rad].
         """
         self.t += dt
         t = self.t
@@ -645,10 +655,11 @@ class World:
 
     # ---------------------------------------------------------------- perception
     def _within(self, distance: float) -> list[tuple[float, float, float, float, float]]:
-        ego = self.ego
-        out = [(u.s - ego.s, u.l, u.direction * u.speed - ego.speed, u.vl, u.length)
+        ego_s, ego_v = self.ego.s, self.ego.speed
+        out = [(u.s - ego_s, u.l, u.direction * u.speed - ego_v, u.vl, u.length)
                for u, d in zip(self.users, self.dtcs, strict=True) if d <= distance]
-        out.sort(key=lambda r: abs(r[0]))
+        if len(out) > 1:
+            out.sort(key=_abs_ds)
         return out
 
     def perceived(self) -> list[tuple[float, float, float, float, float]]:

@@ -1,16 +1,19 @@
 """Road users in road coordinates (plain Python floats), rectangle collision, body distance, TTC.
 
 Every road user is a rectangle ``length`` × ``width`` moving in road coordinates (s, l) of
-:class:`sharedenv.road.TwoWayRoad` (s along the right lane [m], l + left [m]). ``direction`` is +1 for the ego's
-direction and −1 for oncoming traffic; ``speed`` ≥ 0 is the speed along the own direction [m/s] and ``vl`` the
-lateral speed (+ left) [m/s]. The body heading relative to the road's +s direction is ``atan2(vl, direction·speed)``.
+:class:`sharedenv.road.TwoWayRoad` (s along the right lane [m], l + left [m]). ``direction`` is +1 for the
+ego's direction and −1 for oncoming traffic; ``speed`` ≥ 0 is the speed along the own direction [m/s] and
+``vl`` the lateral speed (+ left) [m/s]. The body heading relative to the road's +s direction is
+``atan2(vl, direction·speed)``.
 
-Geometry is evaluated in the (s, l) frame: exact on straight roads; on curves the (s, l) frame is stretched by
-(1 − κ·l), which changes distances between nearby bodies by less than |κ|·|Δl|·gap (≈ 1 % at R = 300 m across
-the road). highway-env's vehicle motion and polygon tests are not used on the hot path (≈ 100× slower here) and
-its IDM's pitfall is avoided: the truck follows only same-direction road users in its own lane, so a motorcycle
-invading from the oncoming lane never brakes it.
+Geometry is evaluated in the (s, l) frame: exact on straight roads; on curves the (s, l) frame is stretched
+by (1 − κ·l), which changes distances between nearby bodies by less than |κ|·|Δl|·gap (≈ 1 % at R = 300 m
+across the road). highway-env's vehicle motion and polygon tests are not used on the hot path (≈ 100×
+slower here) and its IDM's pitfall is avoided: the truck follows only same-direction road users in its own
+lane, so a motorcycle invading from the oncoming lane never brakes it.
 """
+
+# ruff: noqa: E741  (``l`` is the lateral road coordinate throughout)
 
 from __future__ import annotations
 
@@ -62,7 +65,8 @@ class OncomingCar(RoadUser):
 
     __slots__ = ()
 
-    def __init__(self, s: float, speed: float, l: float = 3.5, length: float = 4.5, width: float = 1.8) -> None:
+    def __init__(self, s: float, speed: float, l: float = 3.5, length: float = 4.5,
+                 width: float = 1.8) -> None:
         super().__init__("car", s, l, speed, length, width, direction=-1)
 
 
@@ -85,7 +89,8 @@ class IdmParams:
         free = 1.0 - (v / self.v0) ** self.delta if self.v0 > 0.0 else -1.0
         if gap == math.inf:
             return self.a_max * free
-        s_star = self.s0 + max(0.0, v * self.time_gap + v * (v - v_lead) / (2.0 * math.sqrt(self.a_max * self.b_comf)))
+        dyn = v * (v - v_lead) / (2.0 * math.sqrt(self.a_max * self.b_comf))
+        s_star = self.s0 + max(0.0, v * self.time_gap + dyn)
         return self.a_max * (free - (s_star / max(gap, 0.1)) ** 2)
 
 
@@ -132,8 +137,9 @@ def smootherstep(x: float) -> tuple[float, float]:
 class Motorcycle(RoadUser):
     """An oncoming motorcycle (direction −1) that invades the ego lane and goes back.
 
-    Lateral profile: l(t) = l_base + (l_invade − l_base)·p(t), where p rises 0 → 1 with a quintic smootherstep
-    over ``ramp_in`` [s] from ``t_start`` [s], stays 1 for ``hold`` [s] and falls back to 0 over ``ramp_out`` [s].
+    Lateral profile: l(t) = l_base + (l_invade − l_base)·p(t), where p rises 0 → 1 with a quintic
+    smootherstep over ``ramp_in`` [s] from ``t_start`` [s], stays 1 for ``hold`` [s] and falls back to 0 over
+    ``ramp_out`` [s].
     vl = dl/dt is analytic (C² profile: continuous lateral acceleration).
     """
 
@@ -177,8 +183,8 @@ def separation(sa: float, la: float, ha: float, hla: float, hwa: float,
     """Exact distance between two rectangles [m]; 0 when they touch or overlap.
 
     Each rectangle: centre (s, l) [m], heading h [rad], half length hl and half width hw [m]. Overlap is the
-    separating-axis test on the 4 edge normals; for disjoint convex polygons the closest pair always contains a
-    vertex, so the distance is the smallest vertex-to-rectangle distance over the 8 vertices.
+    separating-axis test on the 4 edge normals; for disjoint convex polygons the closest pair always contains
+    a vertex, so the distance is the smallest vertex-to-rectangle distance over the 8 vertices.
     """
     return separation_cs(sa, la, math.cos(ha), math.sin(ha), hla, hwa,
                          sb, lb, math.cos(hb), math.sin(hb), hlb, hwb)
@@ -188,9 +194,9 @@ def separation_cs(sa: float, la: float, ca: float, sna: float, hla: float, hwa: 
                   sb: float, lb: float, cb: float, snb: float, hlb: float, hwb: float) -> float:
     """:func:`separation` with each heading given as (cos, sin) (the hot path: no trigonometry).
 
-    Only the vertices that can be closest are evaluated: a vertex v of one rectangle is the closest point to the
-    other only if the other lies (partly) in v's corner region (outside both slabs of the first rectangle at v),
-    which is checked against the other's bounding box; typically 1-2 of the 8 vertices remain.
+    Only the vertices that can be closest are evaluated: a vertex v of one rectangle is the closest point to
+    the other only if the other lies (partly) in v's corner region (outside both slabs of the first rectangle
+    at v), checked against the other's bounding box; typically 1-2 of the 8 vertices remain.
     """
     dx, dy = sb - sa, lb - la
     px = dx * ca + dy * sna            # B's centre in A's frame
@@ -210,8 +216,8 @@ def separation_cs(sa: float, la: float, ca: float, sna: float, hla: float, hwa: 
         return 0.0
     best = math.inf
     # vertices of A (i·hla, j·hwa) against B, evaluated in B's frame
-    for i in ((1.0,) if px + ebx > hla else ()) + ((-1.0,) if px - ebx < -hla else ()):
-        for j in ((1.0,) if py + eby > hwa else ()) + ((-1.0,) if py - eby < -hwa else ()):
+    for i in ((1.0,) if px + ebx >= hla else ()) + ((-1.0,) if px - ebx <= -hla else ()):
+        for j in ((1.0,) if py + eby >= hwa else ()) + ((-1.0,) if py - eby <= -hwa else ()):
             x, y = i * hla - px, j * hwa - py
             ex = abs(x * cr + y * sr) - hlb
             ey = abs(y * cr - x * sr) - hwb
@@ -219,30 +225,51 @@ def separation_cs(sa: float, la: float, ca: float, sna: float, hla: float, hwa: 
             if d < best:
                 best = d
     # vertices of B (i·hlb, j·hwb) against A, evaluated in A's frame (B's frame rotated by −rel)
-    for i in ((1.0,) if qx + eax > hlb else ()) + ((-1.0,) if qx - eax < -hlb else ()):
-        for j in ((1.0,) if qy + eay > hwb else ()) + ((-1.0,) if qy - eay < -hwb else ()):
+    for i in ((1.0,) if qx + eax >= hlb else ()) + ((-1.0,) if qx - eax <= -hlb else ()):
+        for j in ((1.0,) if qy + eay >= hwb else ()) + ((-1.0,) if qy - eay <= -hwb else ()):
             x, y = i * hlb - qx, j * hwb - qy
             ex = abs(x * cr - y * sr) - hla
             ey = abs(y * cr + x * sr) - hwa
             d = (ex * ex if ex > 0.0 else 0.0) + (ey * ey if ey > 0.0 else 0.0)
             if d < best:
                 best = d
+    if best == math.inf:  # rounding removed every candidate (exactly equal extents): check all 8 vertices
+        return separation_cs_all(px, py, cr, sr, hla, hwa, hlb, hwb)
+    return math.sqrt(best)
+
+
+def separation_cs_all(px: float, py: float, cr: float, sr: float, hla: float, hwa: float, hlb: float,
+                      hwb: float) -> float:
+    """Distance of disjoint rectangles from all 8 vertex-to-rectangle distances (B at (px, py), rotation
+    (cr, sr) in A's frame)."""
+    best = math.inf
+    for i in (1.0, -1.0):
+        for j in (1.0, -1.0):
+            x, y = i * hla - px, j * hwa - py
+            ex = abs(x * cr + y * sr) - hlb
+            ey = abs(y * cr - x * sr) - hwb
+            best = min(best, (ex if ex > 0.0 else 0.0) ** 2 + (ey if ey > 0.0 else 0.0) ** 2)
+            x, y = i * hlb * cr - j * hwb * sr + px, i * hlb * sr + j * hwb * cr + py
+            ex = abs(x) - hla
+            ey = abs(y) - hwa
+            best = min(best, (ex if ex > 0.0 else 0.0) ** 2 + (ey if ey > 0.0 else 0.0) ** 2)
     return math.sqrt(best)
 
 
 def rectangles_intersect(sa: float, la: float, ha: float, length_a: float, width_a: float,
                          sb: float, lb: float, hb: float, length_b: float, width_b: float) -> bool:
     """True if two rectangles (centre, heading, full length and width) overlap or touch."""
-    return separation(sa, la, ha, 0.5 * length_a, 0.5 * width_a, sb, lb, hb, 0.5 * length_b, 0.5 * width_b) == 0.0
+    return separation(sa, la, ha, 0.5 * length_a, 0.5 * width_a,
+                      sb, lb, hb, 0.5 * length_b, 0.5 * width_b) == 0.0
 
 
 def ttc(sa: float, la: float, ha: float, hla: float, hwa: float, vsa: float,
         sb: float, lb: float, hb: float, hlb: float, hwb: float, vsb: float) -> float:
     """Time to collision [s]: longitudinal gap / closing speed while the bodies overlap laterally, else inf.
 
-    Extents along and across the road come from the rotated half sizes; ``vs`` is each body's velocity along +s
-    [m/s]. Oncoming head-on: (s_b − s_a − (L_a + L_b)/2) / (v_a + v_b). 0 if the bodies already overlap
-    longitudinally and laterally; inf if not closing or not overlapping laterally.
+    Extents along and across the road come from the rotated half sizes; ``vs`` is each body's velocity
+    along +s [m/s]. Oncoming head-on: (s_b − s_a − (L_a + L_b)/2) / (v_a + v_b). 0 if the bodies already
+    overlap longitudinally and laterally; inf if not closing or not overlapping laterally.
     """
     ca, sna = abs(math.cos(ha)), abs(math.sin(ha))
     cb, snb = abs(math.cos(hb)), abs(math.sin(hb))
