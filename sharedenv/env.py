@@ -130,7 +130,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
     "angle"), ``scenario`` (name, path, mapping of overrides or ScenarioConfig), ``render_mode``,
     ``plant`` (PlantConfig), ``nmpc`` (NmpcConfig or preset name), ``nmpc_solver`` ("rti" | "converged"),
     ``nmpc_backend`` ("auto" | "compiled" | "casadi"), ``reward`` (RewardConfig or mapping), ``kpi``
-    (KpiConfig), ``driver_input`` (DriverInputParams).
+    (KpiConfig), ``driver_input`` (DriverInputParams), ``measure_time`` (bool, default False: wall-clock solve
+    times are not reproducible, so ``info["nmpc_ms"]`` and the log's ``nmpc_ms`` are 0.0 unless this is True;
+    studies turn it on and keep the figures out of kpis.json).
 
     ## Version History
     - v0: initial release.
@@ -145,7 +147,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                  render_mode: str | None = None, *, plant: PlantConfig | None = None,
                  nmpc: NmpcConfig | str | None = None, nmpc_solver: str = "rti", nmpc_backend: str = "auto",
                  reward: RewardConfig | Mapping[str, Any] | None = None, kpi: KpiConfig | None = None,
-                 driver_input: DriverInputParams | None = None) -> None:
+                 driver_input: DriverInputParams | None = None, measure_time: bool = False) -> None:
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode = {action_mode!r}; allowed one of {ACTION_MODES}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -153,6 +155,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                              " or None")
         self.action_mode = action_mode
         self.render_mode = render_mode
+        self.measure_time = bool(measure_time)
         if isinstance(scenario, Mapping):
             self.scenario_config = load_scenario(self.use_case, overrides=scenario)
         else:
@@ -203,7 +206,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             self.observation_space.seed(seed)
         cfg = self.scenario_config
         veh = self.plant_config.vehicle
-        self.spec = spec = sample_episode(cfg, self.np_random, ego_length=veh.length)
+        self.episode_spec = spec = sample_episode(cfg, self.np_random, ego_length=veh.length)
         if self.world is None:
             self.world = World(cfg, spec, ego_length=veh.length, ego_width=veh.width)
         else:
@@ -263,7 +266,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             road = world.road
             curvature = road.curvature_profile(self._s + vx * self._stage_times)
             sol = self.nmpc.solve(x0, lam, decision.ey_upper, decision.ey_lower, curvature)
-            t_end, status, solve_ms = sol.torque, sol.status, sol.solve_ms
+            t_end, status = sol.torque, sol.status
+            solve_ms = sol.solve_ms if self.measure_time else 0.0
             self._prediction = sol.predicted
         else:
             t_end, status, solve_ms = 0.0, -1, 0.0
@@ -289,7 +293,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._t += dt
 
         terminated = bool(world.crashed or world.road_departure)
-        truncated = (not terminated) and self._t >= self.spec.duration - 1e-9
+        truncated = (not terminated) and self._t >= self.episode_spec.duration - 1e-9
         reward, terms = self._reward(ds, td, terminated)
         self._return += reward
         info = self._info(reward, mode, status, solve_ms, clipped)
@@ -306,7 +310,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
     def _context(self, e_y: float, e_y_rate: float, vx: float) -> ArbitrationContext:
         world = self.world
         assert world is not None
-        sensor = self.spec.sensor_range
+        sensor = self.episode_spec.sensor_range
         dtc_onc = world.dtc_oncoming if world.dtc_oncoming <= sensor else _INF
         rel = world.oncoming_closing_speed if dtc_onc < _INF else 0.0
         n = self.nmpc_config.N
@@ -329,7 +333,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         world = self.world
         assert world is not None
         acc = self.scenario_config.acc
-        return acc_acceleration(vx, self.spec.acc_set_speed, world.lead_gap, world.lead_speed, acc)
+        return acc_acceleration(vx, self.episode_spec.acc_set_speed, world.lead_gap, world.lead_speed, acc)
 
     def _observation(self) -> np.ndarray:
         world = self.world
@@ -339,7 +343,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         s = self._s
         obs = [self._e_y, self._e_psi, float(st[IR]), float(st[IVX]), float(st[ITHETA]), float(st[IOMEGA]),
                self._torque_motor, road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW),
-               self.spec.visibility]
+               self.episode_spec.visibility]
         seen = world.perceived()
         for k in range(ob.N_VEHICLE_SLOTS):
             if k < len(seen):
@@ -371,7 +375,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         elif self._overtaking and e_y < 0.25 * lw:
             self._overtaking = False     # aborted: back behind the truck
         terms = {
-            "progress": rc.w_progress * ds / (self.spec.acc_set_speed * self._dt),
+            "progress": rc.w_progress * ds / (self.episode_spec.acc_set_speed * self._dt),
             "lane": -rc.w_lane * d_lane * d_lane,
             "effort": -rc.w_effort * (torque_driver / self.plant_config.arm.torque_max) ** 2,
             "off_road": -rc.w_offroad * float(world.off_road),
@@ -431,7 +435,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             "authority": self._authority, "torque_mpc": self._torque_mpc,
             "torque_motor": self._torque_motor, "torque_driver": self._torque_driver,
             "ttc": self.world.ttc, "dtc": self.world.dtc, "mode": self._mode,
-            "speed": float(st[IVX]), "visibility": self.spec.visibility, "t": self._t,
+            "speed": float(st[IVX]), "visibility": self.episode_spec.visibility, "t": self._t,
         }
         return self._renderer.render(self.world, (float(st[IX]), float(st[IY]), float(st[IPSI])), overlay)
 
@@ -443,21 +447,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------------------------------------ pickle
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        state["_renderer"] = None
-        state["nmpc"] = None       # compiled handles are rebuilt from the on-disk cache
-        state["_nmpc_args"] = (self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
-                               self.nmpc.solver, self.nmpc.backend_requested)
-        state["_nmpc_warm"] = self.nmpc.get_warm_start() if hasattr(self.nmpc, "get_warm_start") else None
+        state["_renderer"] = None      # a pygame window does not pickle; it is reopened on the next render
         return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        args = state.pop("_nmpc_args")
-        warm = state.pop("_nmpc_warm")
-        self.__dict__.update(state)
-        cfg, veh, steer, solver, backend = args
-        self.nmpc = SharedSteeringNMPC(cfg, veh, steer, solver=solver, backend=backend)
-        if warm is not None:
-            self.nmpc.set_warm_start(warm)
 
 
 class CorrectiveEnv(SharedControlEnv):
