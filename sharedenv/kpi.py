@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -447,10 +448,11 @@ def episode_kpis(log: EpisodeLog, use_case: str | None = None,
     )
 
 
-def timing_kpis(log: EpisodeLog) -> dict[str, float | int | None]:
-    """NMPC wall-clock statistics [ms] over the steps where it ran (nmpc_status >= 0). NOT reproducible:
-    write these to a separate file (timing.json), never into kpis.json."""
-    ms = log["nmpc_ms"][log["nmpc_status"] >= 0]
+def timing_kpis(logs: EpisodeLog | Sequence[EpisodeLog]) -> dict[str, float | int | None]:
+    """NMPC wall-clock statistics [ms] over the steps of one or several logs where it ran (nmpc_status >= 0).
+    NOT reproducible: write these to a separate file (timing.json), never into kpis.json."""
+    group = [logs] if isinstance(logs, EpisodeLog) else list(logs)
+    ms = np.concatenate([g["nmpc_ms"][g["nmpc_status"] >= 0] for g in group]) if group else np.zeros(0)
     if len(ms) == 0:
         return {"solves": 0, "solve_ms_p50": None, "solve_ms_p99": None, "solve_ms_max": None}
     return {"solves": int(len(ms)), "solve_ms_p50": float(np.percentile(ms, 50)),

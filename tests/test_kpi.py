@@ -267,6 +267,10 @@ def test_as_dict_json_safe_and_no_wall_clock() -> None:
     assert isinstance(d["events"][0]["ttc"], float)
     timing = timing_kpis(make_log(100, nmpc_ms=np.arange(100, dtype=float)))
     assert timing["solves"] == 100 and timing["solve_ms_p99"] == pytest.approx(98.01)
+    two = timing_kpis([make_log(3, nmpc_ms=[1.0, 2.0, 3.0]), make_log(2, nmpc_ms=[9.0, 4.0],
+                                                                       nmpc_status=[-1.0, 0.0])])
+    assert two["solves"] == 4 and two["solve_ms_max"] == 4.0 and two["solve_ms_p50"] == 2.5
+    assert timing_kpis([])["solve_ms_p99"] is None
 
 
 def test_empty_log_and_bad_use_case() -> None:
