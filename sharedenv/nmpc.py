@@ -176,13 +176,13 @@ class _Layout:
     def __init__(self, N: int) -> None:
         self.N = N
         self.nv = 3 * N                      # [u_0..u_{N-1}, s_1..s_N, sigma_1..sigma_N]
-        self.mA = 5 * N                      # e_y lower, e_y upper, r lower, r upper, T (double-sided)
+        self.mA = 6 * N                      # du bounds, e_y lower, e_y upper, r lower, r upper, T
         self.m = self.nv + self.mA
         (self.p_x0, self.p_u, lam, self.p_rho, self.p_eyu, self.p_eyl), self.np = _slices(
             NX, N, 1, N + 1, N + 1, N + 1)
         self.p_lam: int = lam.start
-        (self.o_H, self.o_f, self.o_A, self.o_bu, self.o_bl, self.o_x, self.o_G), self.nout = _slices(
-            self.nv * self.nv, self.nv, self.nv * self.mA, self.m, self.m, (N + 1) * NX, N * NX * N)
+        (self.o_M, self.o_bu, self.o_bl, self.o_Rinv, self.o_c, self.o_x, self.o_G), self.nout = _slices(
+            self.nv * self.mA, self.m, self.m, N * N, N, (N + 1) * NX, N * NX * N)
 
 
 def _slices(*sizes: int) -> tuple[list[slice], int]:
@@ -217,6 +217,26 @@ def _tracked(cfg: NmpcConfig) -> tuple[list[int], list[float]]:
     return [IX, IY, IPSI, IR, IT], [cfg.w_X, cfg.w_Y, cfg.w_Psi, cfg.w_r, cfg.w_T]
 
 
+def _chol_inv(n: int) -> ca.Function:
+    """SX Function H (n×n SPD) -> R^-1, R the upper Cholesky factor (H = R'R), fully unrolled."""
+    H = ca.SX.sym("H", n, n)
+    R: list[list[Any]] = [[0.0] * n for _ in range(n)]
+    for j in range(n):
+        R[j][j] = ca.sqrt(H[j, j] - sum((R[k][j] ** 2 for k in range(j)), ca.SX(0)))
+        for i in range(j + 1, n):
+            R[j][i] = (H[j, i] - sum((R[k][j] * R[k][i] for k in range(j)), ca.SX(0))) / R[j][j]
+    Ri: list[list[Any]] = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        Ri[i][i] = 1.0 / R[i][i]
+        for j in range(i + 1, n):
+            Ri[i][j] = -sum((Ri[i][k] * R[k][j] for k in range(i, j)), ca.SX(0)) / R[j][j]
+    out = ca.SX(n, n)
+    for i in range(n):
+        for j in range(i, n):
+            out[i, j] = Ri[i][j]
+    return ca.Function("nmpc_chol_inv", [H], [out])
+
+
 def _build_qp_function(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams) -> ca.Function:
     """MX Function p -> packed dense QP (H, f, A row-major, bupper, blower), rollout and sensitivities."""
     L = _Layout(cfg.N)
@@ -235,13 +255,13 @@ def _build_qp_function(cfg: NmpcConfig, vehicle: VehicleParams, steering: Steeri
     eyl = p[L.p_eyl]
     lam_c = ca.fmax(lam, cfg.authority_min)
     x = x0
-    G = ca.MX.zeros(NX, N)
+    G = ca.MX(NX, N)                               # structurally zero: the products below keep the
+    #                                                 lower block-triangular sparsity (stage k uses moves < k)
     xs_all = [x0]
     G_all = []
     for k in range(N):
         x, A, B = lin(x, ubar[k], rho[k], lam)
-        e_k = ca.DM.zeros(1, N)
-        e_k[k] = 1.0
+        e_k = ca.DM(ca.Sparsity.triplet(1, N, [0], [k]), 1.0)
         G = ca.mtimes(A, G) + ca.mtimes(B, e_k)
         xs_all.append(x)
         G_all.append(G)
@@ -263,23 +283,35 @@ def _build_qp_function(cfg: NmpcConfig, vehicle: VehicleParams, steering: Steeri
     wdt = cfg.w_dT / lam_c**2
     Huu = 2.0 * (ca.mtimes(S.T, S * ca.repmat(W, 1, N)) + wdt * ca.MX.eye(N))
     gu = 2.0 * (ca.mtimes(S.T, W * r0v) + wdt * ubar)
-    Z = ca.DM.zeros(N, N)
-    I_N = ca.DM.eye(N)
-    H = ca.blockcat([[Huu, Z, Z], [Z, 2.0 * cfg.slack_l2 * I_N, Z], [Z, Z, 2.0 * cfg.slack_r_l2 * I_N]])
-    f = ca.vertcat(gu, cfg.slack_l1 * ca.DM.ones(N), cfg.slack_r_l1 * ca.DM.ones(N))
+    # Least-distance form: Huu = R'R, z_u = R du + R^-T gu, so du = R^-1 z_u - c_u with c_u = R^-1 R^-T gu;
+    # slacks s = (z_s - v_s) / r_s with r_s = sqrt(2 l2), v_s = l1 / r_s. Objective 1/2 |z|^2.
+    Rinv = _chol_inv(N)(Huu)
+    c_u = ca.mtimes(Rinv, ca.mtimes(Rinv.T, gu))
+    r_s, r_r = math.sqrt(2.0 * cfg.slack_l2), math.sqrt(2.0 * cfg.slack_r_l2)
+    v_s, v_r = cfg.slack_l1 / r_s, cfg.slack_r_l1 / r_r
     sel = lambda i: ca.vertcat(*[Gst[(k - 1) * NX + i, :] for k in range(1, N + 1)])  # noqa: E731
     Ge, Gr, GT = sel(IEY), sel(IR), sel(IT)
-    ebar, rbar, Tbar = Xbar[IEY, 1:].T, Xbar[IR, 1:].T, Xbar[IT, 1:].T
-    Tb = ca.vertcat(*[_torque_bound(x0, lam, cfg, k) for k in range(1, N + 1)])
-    A = ca.blockcat([[Ge, I_N, Z], [Ge, -I_N, Z], [Gr, Z, I_N], [Gr, Z, -I_N], [GT, Z, Z]])
+    ebar = Xbar[IEY, 1:].T - ca.mtimes(Ge, c_u)    # affine parts at z = 0 (du = -c_u) ...
+    rbar = Xbar[IR, 1:].T - ca.mtimes(Gr, c_u)
+    Tbar = Xbar[IT, 1:].T - ca.mtimes(GT, c_u)
+    ebar_l, ebar_u = ebar - v_s / r_s, ebar + v_s / r_s   # ... with the slack offsets
+    rbar_l, rbar_u = rbar - v_r / r_r, rbar + v_r / r_r
+    GeR, GrR, GTR = ca.mtimes(Ge, Rinv), ca.mtimes(Gr, Rinv), ca.mtimes(GT, Rinv)
+    Z = ca.DM(N, N)
+    I_N = ca.DM.eye(N)
+    M = ca.blockcat([[Rinv, Z, Z], [GeR, I_N / r_s, Z], [GeR, -I_N / r_s, Z], [GrR, Z, I_N / r_r],
+                     [GrR, Z, -I_N / r_r], [GTR, Z, Z]])
     inf = DAQP_INF * ca.DM.ones(N)
     rmax = cfg.r_max * ca.DM.ones(N)
-    bu = ca.vertcat(cfg.torque_rate_max - ubar, inf, inf,
-                    inf, eyu[1:] - ebar, inf, rmax - rbar, Tb - Tbar)
-    bl = ca.vertcat(-cfg.torque_rate_max - ubar, ca.DM.zeros(N), ca.DM.zeros(N),
-                    eyl[1:] - ebar, -inf, -rmax - rbar, -inf, -Tb - Tbar)
-    out = ca.vertcat(ca.vec(H), f, ca.vec(A.T), bu, bl, ca.vec(Xbar), ca.vec(Gst))
-    assert out.shape[0] == L.nout and H.shape == (nv, nv)
+    Tb = ca.vertcat(*[_torque_bound(x0, lam, cfg, k) for k in range(1, N + 1)])
+    du_max = cfg.torque_rate_max - ubar
+    du_min = -cfg.torque_rate_max - ubar
+    bu = ca.vertcat(inf, inf, inf,
+                    du_max + c_u, inf, eyu[1:] - ebar_u, inf, rmax - rbar_u, Tb - Tbar)
+    bl = ca.vertcat(-inf, v_s * ca.DM.ones(N), v_r * ca.DM.ones(N),
+                    du_min + c_u, eyl[1:] - ebar_l, -inf, -rmax - rbar_l, -inf, -Tb - Tbar)
+    out = ca.vertcat(ca.vec(M.T), bu, bl, ca.vec(Rinv.T), c_u, ca.vec(Xbar), ca.vec(Gst))
+    assert out.shape[0] == L.nout and M.shape == (L.mA, nv)
     return ca.Function("sharedenv_nmpc_qp", [p], [ca.densify(out)], ["p"], ["out"])
 
 
@@ -380,9 +412,9 @@ class _DaqpC:
         self._slacks = slice(L.N, L.nv)
         base = out.ctypes.data
         item = out.itemsize
-        self.qp = _DaqpProblem(L.nv, L.m, L.nv, base + L.o_H.start * item, base + L.o_f.start * item,
-                               base + L.o_A.start * item, base + L.o_bu.start * item,
-                               base + L.o_bl.start * item, self.sense.ctypes.data)
+        # H = f = NULL: DAQP takes the problem as a least-distance problem min 1/2 |z|^2, A = M
+        self.qp = _DaqpProblem(L.nv, L.m, L.nv, None, None, base + L.o_M.start * item,
+                               base + L.o_bu.start * item, base + L.o_bl.start * item, self.sense.ctypes.data)
         self.settings = _DaqpSettings()
         self.lib.daqp_default_settings.argtypes = [ctypes.c_void_p]
         self.lib.daqp_default_settings(ctypes.byref(self.settings))
@@ -471,13 +503,14 @@ class SharedSteeringNMPC:
             else:
                 self._fun = fun
                 self._out = np.zeros(L.nout)
-                self._conic = ca.conic("nmpc_qp", "daqp", {"h": ca.Sparsity.dense(L.nv, L.nv),
+                self._conic = ca.conic("nmpc_qp", "daqp", {"h": ca.Sparsity.diag(L.nv),
                                                            "a": ca.Sparsity.dense(L.mA, L.nv)},
                                        {"error_on_fail": False, "daqp": {"primal_tol": config.qp_primal_tol}})
+                self._eye = ca.DM.eye(L.nv)
             out = self._out
-            self._H = out[L.o_H].reshape(L.nv, L.nv)
-            self._f = out[L.o_f]
-            self._A = out[L.o_A].reshape(L.mA, L.nv)
+            self._M = out[L.o_M].reshape(L.mA, L.nv)
+            self._Rinv = out[L.o_Rinv].reshape(config.N, config.N)
+            self._c = out[L.o_c]
             self._bu = out[L.o_bu]
             self._bl = out[L.o_bl]
             self._xbar = out[L.o_x].reshape(config.N + 1, NX)
@@ -615,12 +648,12 @@ class SharedSteeringNMPC:
             z = self._daqp.x
         else:
             self._out[:] = self._fun(self._p).full().ravel()
-            sol = self._conic(h=self._H, g=self._f, a=self._A, lbx=self._bl[:self._L.nv],
+            sol = self._conic(h=self._eye, a=self._M, lbx=self._bl[:self._L.nv],
                               ubx=self._bu[:self._L.nv], lba=self._bl[self._L.nv:], uba=self._bu[self._L.nv:])
             if not self._conic.stats().get("success", False):
                 return None
             z = sol["x"].full().ravel()
-        du = z[:N]
+        du = self._Rinv @ z[:N] - self._c
         u_new = self._ubar + du
         if not self._checked(u_new, float(xa[IT]), lam):
             return None
