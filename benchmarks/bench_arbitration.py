@@ -1,6 +1,6 @@
 """Arbitration decision times: scalar decide() per variant, batched fuzzy inference, the simpful oracle.
 
-Run: ``.venv/bin/python benchmarks/bench_arbitration.py [--quick]``. Prints a Markdown table (medians).
+Run: ``.venv/bin/python benchmarks/bench_arbitration.py [--quick]``. Prints a Markdown table (best runs).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ N = 30
 
 
 def per_call_us(fn: Callable[[], object], number: int, repeat: int = 7) -> float:
-    """Median over ``repeat`` runs of the time per call [µs]."""
-    return float(np.median(timeit.repeat(fn, number=number, repeat=repeat))) / number * 1e6
+    """Best (minimum) over ``repeat`` runs of the time per call [µs] (the least disturbed by other load)."""
+    return float(np.min(timeit.repeat(fn, number=number, repeat=repeat))) / number * 1e6
 
 
 def main() -> None:
@@ -37,6 +37,21 @@ def main() -> None:
     far = np.column_stack([s + 500.0, np.full(N + 1, 3.5)])
     ctx_safe = ArbitrationContext(0.0, 0.0, 0.0, math.inf, 0.0, 0.0, ego, (far,))
 
+    rows.append(
+        (
+            "calibration: sum(range(100)) in Python",
+            per_call_us(lambda: sum(range(100)), n),
+            "machine-speed reference (grows with the load)",
+        )
+    )
+    fuzzy = make_arbitration("fuzzy", "corrective")
+    rows.append(
+        (
+            "context + decide() fuzzy",
+            per_call_us(lambda: fuzzy.decide(ArbitrationContext(0.0, 1.0, 0.2, 70.0, 10.0, 0.5)), n),
+            "what the env pays",
+        )
+    )
     rows.append(
         (
             "ArbitrationContext(...) scalars only",

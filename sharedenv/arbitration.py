@@ -613,6 +613,7 @@ class FuzzyArbitration:
     mode "manual", so the driver overtakes without fighting the wheel (3); back in the right lane, Medium
     again (4).
     Bounds are constant (``config.ey_lower``, ``config.ey_upper``; Table 1 corrective [-1.5, 5] m). Stateless.
+    Inputs are the paper's three only: driver torque, closing speed and predictions are not used.
     """
 
     def __init__(self, config: FuzzyConfig = FuzzyConfig()) -> None:
