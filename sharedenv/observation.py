@@ -12,10 +12,10 @@
 | 7 | curvature_near | 1/m | lane curvature 10 m ahead, + left |
 | 8 | curvature_far | 1/m | lane curvature 30 m ahead, + left |
 | 9 | visibility | m | the driver's visibility distance (fog) |
-| 10 + 6·k + 0 | veh{k}_present | - | 1 if slot k holds a vehicle within the visibility distance, else 0 (rest of slot 0) |
+| 10 + 6·k + 0 | veh{k}_present | - | 1 if slot k holds a vehicle within the visibility distance (else the slot is 0) |
 | 10 + 6·k + 1 | veh{k}_ds | m | its centre's arc-length distance ahead of the ego centre (− behind) |
-| 10 + 6·k + 2 | veh{k}_l | m | its centre's lateral offset from the right-lane centre, + left (left lane ≈ +3.5) |
-| 10 + 6·k + 3 | veh{k}_dv | m/s | its speed along the ego's direction minus the ego speed (oncoming: ≈ −(v_ego + v_other)) |
+| 10 + 6·k + 2 | veh{k}_l | m | its centre's lateral offset from the right-lane centre, + left (left lane +3.5) |
+| 10 + 6·k + 3 | veh{k}_dv | m/s | its velocity along the ego's direction minus the ego speed (oncoming < 0) |
 | 10 + 6·k + 4 | veh{k}_vl | m/s | its lateral speed, + left |
 | 10 + 6·k + 5 | veh{k}_length | m | its body length |
 
