@@ -67,6 +67,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from sharedenv._nmpc_codegen import KERNEL_NAME, kernel_source
 from sharedenv.config import CORRECTIVE_NMPC, NmpcConfig, SteeringParams, VehicleParams
 from sharedenv.vehicle import rhs_terms
 
@@ -241,11 +242,7 @@ def _build_qp_function(cfg: NmpcConfig, vehicle: VehicleParams, steering: Steeri
     """MX Function p -> packed dense QP (H, f, A row-major, bupper, blower), rollout and sensitivities."""
     L = _Layout(cfg.N)
     N, nv = cfg.N, L.nv
-    step = _rk4(continuous_model(vehicle, steering), cfg.Ts, cfg.rk4_steps)
-    xs, us, rs, ls = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("rho"), ca.SX.sym("lam")
-    xn = step(xs, us, rs, ls)
-    lin = ca.Function("nmpc_lin", [xs, us, rs, ls],
-                      [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+    lin = _lin_function(cfg, vehicle, steering, dense=False)
     p = ca.MX.sym("p", L.np)
     x0 = p[L.p_x0]
     ubar = p[L.p_u]
@@ -323,58 +320,70 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "sharedenv"
 
 
-def _compiled_library(fun: ca.Function, build: bool) -> Path | None:
-    """Path of the shared library of ``fun``'s generated C (cached by source hash); None if unavailable."""
+_CFLAGS = ["-O3", "-fPIC", "-shared"]
+
+
+def _lin_function(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams,
+                  dense: bool) -> ca.Function:
+    """(x_k, u_k, ρ_k, λ) -> (x_{k+1}, A_k, B_k) of the RK4 prediction model (A, B densified if ``dense``)."""
+    step = _rk4(continuous_model(vehicle, steering), cfg.Ts, cfg.rk4_steps)
+    xs, us, rs, ls = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("rho"), ca.SX.sym("lam")
+    xn = step(xs, us, rs, ls)
+    A, B = ca.jacobian(xn, xs), ca.jacobian(xn, us)
+    if dense:
+        A, B = ca.densify(A), ca.densify(B)
+    return ca.Function("nmpc_lin", [xs, us, rs, ls], [xn, A, B])
+
+
+def _compiled_library(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams,
+                      build: bool) -> Path | None:
+    """Shared library of the compiled QP build (cached by a hash of its C sources); None if unavailable.
+
+    The sources are CasADi's generated C of the dense ``nmpc_lin`` plus the kernel of
+    :mod:`sharedenv._nmpc_codegen`. The library is compiled into a temporary file and renamed into place
+    (atomic), so concurrent processes never load a partial file.
+    """
+    lin = _lin_function(cfg, vehicle, steering, dense=True)
+    idx = dict(IX=IX, IY=IY, IPSI=IPSI, IVX=IVX, IR=IR, IEY=IEY, IT=IT)
+    kernel = kernel_source(cfg, (lin.sz_arg(), lin.sz_res(), lin.sz_iw(), lin.sz_w()), idx, NX, DAQP_INF)
     with tempfile.TemporaryDirectory() as tmp:
-        cwd = os.getcwd()
-        try:
-            os.chdir(tmp)
-            fun.generate(f"{fun.name()}.c", {"with_header": False})
-        finally:
-            os.chdir(cwd)
-        src = (Path(tmp) / f"{fun.name()}.c").read_bytes()
-        key = hashlib.sha256(src + str(ca.CasadiMeta.version()).encode()).hexdigest()[:16]
-        target = cache_dir() / f"{fun.name()}_{key}.so"
+        cg = ca.CodeGenerator("nmpc_lin.c", {"with_header": False})
+        cg.add(lin)
+        cg.generate(tmp + os.sep)
+        lin_c = Path(tmp) / "nmpc_lin.c"
+        kernel_c = Path(tmp) / "nmpc_kernel.c"
+        kernel_c.write_text(kernel)
+        digest = hashlib.sha256(lin_c.read_bytes() + kernel.encode() + " ".join(_CFLAGS).encode()
+                                + str(ca.CasadiMeta.version()).encode()).hexdigest()[:16]
+        target = cache_dir() / f"sharedenv_nmpc_{digest}.so"
         if target.exists():
             return target
         if not build or shutil.which("gcc") is None:
             return None
         target.parent.mkdir(parents=True, exist_ok=True)
-        c_file = Path(tmp) / f"{fun.name()}.c"
         tmp_so = target.parent / f".{target.name}.{os.getpid()}.tmp"
         try:
-            subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-o", str(tmp_so), str(c_file), "-lm"],
+            subprocess.run(["gcc", *_CFLAGS, "-o", str(tmp_so), str(kernel_c), str(lin_c), "-lm"],
                            check=True, capture_output=True, timeout=600)
-            os.replace(tmp_so, target)              # atomic: concurrent builders never see a half file
+            os.replace(tmp_so, target)
         except (OSError, subprocess.SubprocessError):
             tmp_so.unlink(missing_ok=True)
             return None
         return target
 
 
-class _CFunction:
-    """A generated CasADi function (one input, one output) called through ctypes with preallocated buffers."""
+class _CKernel:
+    """The compiled QP build called through ctypes on preallocated input / output buffers."""
 
-    def __init__(self, lib_path: Path, name: str, n_in: int, n_out: int) -> None:
+    def __init__(self, lib_path: Path, L: _Layout) -> None:
         self.lib = ctypes.CDLL(str(lib_path))
-        fn = getattr(self.lib, name)
-        work = getattr(self.lib, f"{name}_work")
-        ll = ctypes.c_longlong
-        sz = [ll() for _ in range(4)]
-        work.argtypes = [ctypes.POINTER(ll)] * 4
-        work(*[ctypes.byref(s) for s in sz])
-        self.inp = np.zeros(n_in)
-        self.out = np.zeros(n_out)
-        self._iw = np.zeros(max(sz[2].value, 1), dtype=np.int64)
-        self._w = np.zeros(max(sz[3].value, 1))
-        dp = ctypes.POINTER(ctypes.c_double)
-        self._arg = (dp * max(sz[0].value, 1))(self.inp.ctypes.data_as(dp))
-        self._res = (dp * max(sz[1].value, 1))(self.out.ctypes.data_as(dp))
-        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self.inp = np.zeros(L.np)
+        self.out = np.zeros(L.nout)
+        fn = getattr(self.lib, KERNEL_NAME)
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
         fn.restype = ctypes.c_int
         self._fn = fn
-        self._args = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data,
-                      self._w.ctypes.data, 0)
+        self._args = (self.inp.ctypes.data, self.out.ctypes.data)
 
     def __call__(self) -> int:
         return int(self._fn(*self._args))
@@ -488,20 +497,19 @@ class SharedSteeringNMPC:
         self._last_torque = 0.0
         self.backend = "casadi"
         if solver == "rti":
-            fun = _build_qp_function(config, vehicle, steering)
             lib = None
             if backend in ("auto", "compiled"):
-                lib = _compiled_library(fun, build=True)
+                lib = _compiled_library(config, vehicle, steering, build=True)
                 if lib is None and backend == "compiled":
                     raise ValueError("SharedSteeringNMPC: backend='compiled' but the QP code cannot be built "
                                      "(no gcc?) and is not cached; use backend='casadi'")
             if lib is not None:
                 self.backend = "compiled"
-                self._cfun = _CFunction(lib, fun.name(), L.np, L.nout)
+                self._cfun = _CKernel(lib, L)
                 self._out = self._cfun.out
                 self._daqp = _DaqpC(L, self._out, config.qp_primal_tol)
             else:
-                self._fun = fun
+                self._fun = _build_qp_function(config, vehicle, steering)
                 self._out = np.zeros(L.nout)
                 self._conic = ca.conic("nmpc_qp", "daqp", {"h": ca.Sparsity.diag(L.nv),
                                                            "a": ca.Sparsity.dense(L.mA, L.nv)},

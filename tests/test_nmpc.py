@@ -232,13 +232,11 @@ def test_compiled_and_uncompiled_agree(rti, plant):
 def test_cache_hit_and_missing_cache(rti, tmp_path, monkeypatch):
     if rti.backend != "compiled":
         pytest.skip("no compiled backend on this machine")
-    from sharedenv.nmpc import _build_qp_function
-
-    fun = _build_qp_function(rti.config, rti.vehicle, rti.steering)
-    hit = _compiled_library(fun, build=False)
+    args = (rti.config, rti.vehicle, rti.steering)
+    hit = _compiled_library(*args, build=False)
     assert hit is not None and hit.exists()
     monkeypatch.setenv("SHAREDENV_CACHE", str(tmp_path))
-    assert _compiled_library(fun, build=False) is None
+    assert _compiled_library(*args, build=False) is None
     monkeypatch.setattr("shutil.which", lambda name: None)          # an empty cache and no compiler
     with pytest.raises(ValueError):
         SharedSteeringNMPC(rti.config, backend="compiled")
