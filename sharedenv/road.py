@@ -108,6 +108,7 @@ class TwoWayRoad:
             x, y, h = self._piece_world(self._pieces[-1], s + seg_len, 0.0)
             s += seg_len
         self._single = len(self._pieces) == 1
+        self.is_straight = all(p[2] == 0.0 for p in self._pieces)
         self._hint = 0
         self._network: Any = None
 
