@@ -40,7 +40,8 @@ def test_frames_are_not_blank_and_keep_their_shape(name: str) -> None:
     r.close()
     for f in frames:
         assert f is not None and f.shape == (160, 600, 3) and f.dtype == np.uint8
-        assert f.std() > 10.0 and len(np.unique(f.reshape(-1, 3), axis=0)) > 20
+        packed = (f[..., 0].astype(np.int32) << 16) | (f[..., 1].astype(np.int32) << 8) | f[..., 2]
+        assert f.std() > 10.0 and len(np.unique(packed)) > 20
         assert _has_color(f, COLORS["grass"]) and _has_color(f, COLORS["asphalt"]) and _has_color(f, COLORS["ego"])
     assert not np.array_equal(frames[0], frames[-1])
 
