@@ -520,6 +520,7 @@ class World:
         self.road = road if road is not None else TwoWayRoad(config.road)
         self.ego_length = ego_length
         self.ego_width = ego_width
+        self._stage_times: dict[tuple[int, float], np.ndarray] = {}
         self.reset(spec)
 
     def reset(self, spec: EpisodeSpec) -> None:
@@ -679,10 +680,16 @@ class World:
 
     def predict(self, user: RoadUser, n: int, ts: float) -> np.ndarray:
         """Constant-velocity prediction of ``user``'s centre: (n+1, 2) array of (s, l) at k·ts, k = 0..n."""
-        k = np.arange(n + 1) * ts
+        key = (n, ts)
+        k = self._stage_times.get(key)
+        if k is None:
+            k = self._stage_times[key] = np.arange(n + 1) * ts
         out = np.empty((n + 1, 2))
-        out[:, 0] = user.s + user.direction * user.speed * k
-        out[:, 1] = user.l + user.vl * k
+        s_col, l_col = out[:, 0], out[:, 1]
+        np.multiply(k, user.direction * user.speed, out=s_col)
+        s_col += user.s
+        np.multiply(k, user.vl, out=l_col)
+        l_col += user.l
         return out
 
     def motorcycle_prediction(self, n: int, ts: float) -> np.ndarray | None:
