@@ -19,7 +19,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sharedenv.config import CORRECTIVE_NMPC, EVASIVE_NMPC, NmpcConfig
-from sharedenv.nmpc import IEY, IT, IVX, IY, NX, ModelPlant, SharedSteeringNMPC, _compiled_library
+from sharedenv.nmpc import (
+    IEPSI,
+    IEY,
+    IOMEGA,
+    IPSI,
+    IR,
+    IT,
+    ITHETA,
+    IVX,
+    IVY,
+    IY,
+    NX,
+    ModelPlant,
+    SharedSteeringNMPC,
+    _compiled_library,
+)
 
 GOLDEN = Path(__file__).parent / "data" / "nmpc_golden_corrective.npz"
 TOL = 1e-6
@@ -40,6 +55,42 @@ def plant() -> ModelPlant:
     return ModelPlant()
 
 
+class ExecutionPlant:
+    """sharedenv.steering.ExecutionLoop (1 kHz PID + EPS + column + vehicle) on a straight road, hands off,
+    seen through the NMPC's lane-local state (X = 0, Y = e_y, Ψ = e_Ψ; T = the last command)."""
+
+    def __init__(self) -> None:
+        from sharedenv.steering import ExecutionLoop
+
+        self.loop = ExecutionLoop()
+
+    def reset(self, e_y: float, vx: float) -> None:
+        self.loop.reset(0.0, e_y, 0.0, vx)
+
+    def advance(self, torque_start: float, torque_end: float, authority: float) -> None:
+        self.loop.advance(torque_start, torque_end, authority, 0.0, 0, 0.0)
+
+    def local_state(self) -> np.ndarray:
+        from sharedenv import steering as st
+
+        s = self.loop.state
+        x = np.zeros(NX)
+        x[[IY, IEY]] = s[st.IY]
+        x[[IPSI, IEPSI]] = s[st.IPSI]
+        x[[IVX, IVY, IR]] = s[[st.IVX, st.IVY, st.IR]]
+        x[[ITHETA, IOMEGA]] = s[[st.ITHETA, st.IOMEGA]]
+        return x
+
+
+@pytest.fixture(scope="session")
+def exec_plant() -> ExecutionPlant | ModelPlant:
+    """The plant helper's 1 kHz execution loop when available, else the NMPC's own model at 1 ms."""
+    try:
+        return ExecutionPlant()
+    except ImportError:
+        return ModelPlant()
+
+
 def closed_loop(nmpc: SharedSteeringNMPC, plant: ModelPlant, authority: float | np.ndarray, steps: int,
                 e_y0: float = 1.0, vx: float = 25.0, ey_upper=None, T0: float = 0.0,
                 shadow: SharedSteeringNMPC | None = None) -> dict[str, np.ndarray]:
@@ -48,7 +99,6 @@ def closed_loop(nmpc: SharedSteeringNMPC, plant: ModelPlant, authority: float | 
     if shadow is not None:
         shadow.reset()
     plant.reset(e_y0, vx)
-    plant.state[IT] = T0
     lam = np.broadcast_to(np.asarray(authority, dtype=float), (steps,))
     T = T0
     log: dict[str, list] = {k: [] for k in ("t", "e_y", "T", "T0", "rate", "status", "lam", "shadow", "eyu")}
@@ -74,8 +124,8 @@ def closed_loop(nmpc: SharedSteeringNMPC, plant: ModelPlant, authority: float | 
 
 
 @pytest.mark.parametrize("lam", [3.0, 8.0, 12.0])
-def test_closed_loop_converges_and_respects_hard_bounds(rti, plant, lam):
-    log = closed_loop(rti, plant, lam, steps=130)
+def test_closed_loop_converges_and_respects_hard_bounds(rti, exec_plant, lam):
+    log = closed_loop(rti, exec_plant, lam, steps=130)
     cfg = rti.config
     assert (log["status"] == 0).all()
     assert np.abs(log["T"]).max() <= lam + TOL
@@ -113,9 +163,9 @@ def evasive_window(cfg: NmpcConfig, start: float = 1.0, end: float = 3.0):
     return bounds
 
 
-def test_evasive_window_moves_right_and_back(rti_evasive, plant):
+def test_evasive_window_moves_right_and_back(rti_evasive, exec_plant):
     cfg = rti_evasive.config
-    log = closed_loop(rti_evasive, plant, 12.0, steps=160, e_y0=0.0, vx=105 / 3.6,
+    log = closed_loop(rti_evasive, exec_plant, 12.0, steps=160, e_y0=0.0, vx=105 / 3.6,
                       ey_upper=evasive_window(cfg))
     assert (log["status"] == 0).all()
     assert log["e_y"].min() <= -1.0                          # moved right by at least 1 m
@@ -203,13 +253,13 @@ def test_repeated_qp_failure_ramps_torque_to_zero(rti):
     assert rti.solve(x0, 12.0).ok                                # recovers once the QP solves again
 
 
-def test_authority_drop_12_to_3(rti, plant):
+def test_authority_drop_12_to_3(rti, exec_plant):
     """λ drops 12 -> 3 N·m while the torque commanded under λ = 12 is 10 N·m (and the error asks for more):
     the torque falls at the rate limit along the bound max(λ, |T0| − Ṫmax·Ts), then stays ≤ λ."""
     cfg = rti.config
     steps = 40
     lam = np.full(steps, 3.0)
-    log = closed_loop(rti, plant, lam, steps=steps, e_y0=-1.0, T0=10.0)
+    log = closed_loop(rti, exec_plant, lam, steps=steps, e_y0=-1.0, T0=10.0)
     assert (log["status"] == 0).all()
     dmax = cfg.torque_rate_max * cfg.Ts
     for i in range(1, steps):
