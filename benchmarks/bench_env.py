@@ -1,0 +1,100 @@
+"""Env steps per second and real-time factor: sharedenv vs highway-env's two-way road, in one process.
+
+    .venv/bin/python benchmarks/bench_env.py [--steps 2000] [--repeats 3] [--json]
+
+Measured for both ids with ``arbitration="manual"`` (no NMPC: the 1 kHz loop, world, observation and log) and
+with the paper's arbitration (``fuzzy`` / ``rules`` + the NMPC every step). The peer is highway-env's two-way road
+(``two-way-v0``) with a continuous, dynamical (bicycle) steering action at 100 Hz policy and simulation frequency
+and its Kinematics observation; two-way-v0's own reward needs discrete-action attributes, so the peer overrides it
+with a lane-keeping term (its cost is negligible next to the simulation). Real-time factor = simulated seconds per
+wall second. Each figure is the median over ``--repeats`` interleaved runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from typing import Any
+
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+
+import gymnasium as gym
+import numpy as np
+
+import sharedenv  # noqa: F401
+
+
+def _peer_env() -> gym.Env:
+    import highway_env  # noqa: F401
+    from highway_env.envs.two_way_env import TwoWayEnv
+
+    class ContinuousTwoWay(TwoWayEnv):
+        def _rewards(self, action: Any) -> dict[str, float]:
+            lane = self.vehicle.lane
+            _, lat = lane.local_coordinates(self.vehicle.position)
+            return {"lane_centering": 1.0 / (1.0 + lat * lat)}
+
+        def _reward(self, action: Any) -> float:
+            return self._rewards(action)["lane_centering"]
+
+    return ContinuousTwoWay(config={
+        "observation": {"type": "Kinematics"},
+        "action": {"type": "ContinuousAction", "longitudinal": False, "lateral": True, "dynamical": True},
+        "policy_frequency": 100, "simulation_frequency": 100, "duration": 10_000,
+    })
+
+
+def _run(env: gym.Env, steps: int, dt: float, seed: int) -> tuple[float, float]:
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            env.reset()
+    wall = time.perf_counter() - t0
+    rate = steps / wall
+    return rate, rate * dt
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000, help="steps per run (default 2000)")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved runs per case (default 3)")
+    parser.add_argument("--peer-steps", type=int, default=300, help="steps per peer run (default 300)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    args = parser.parse_args(argv)
+
+    cases: dict[str, tuple[gym.Env, float, int]] = {}
+    for env_id, paper in (("sharedenv/Corrective-v0", "fuzzy"), ("sharedenv/Evasive-v0", "rules")):
+        short = env_id.split("/")[1]
+        cases[f"{short} manual"] = (gym.make(env_id, arbitration="manual"), 0.05, args.steps)
+        cases[f"{short} {paper}"] = (gym.make(env_id, arbitration=paper), 0.05, args.steps)
+    cases["highway-env two-way 100 Hz (peer)"] = (_peer_env(), 0.01, args.peer_steps)
+    for env, dt, _ in cases.values():        # warm-up: JIT, compiled NMPC load, highway-env imports
+        _run(env, 50, dt, 0)
+    samples: dict[str, list[tuple[float, float]]] = {k: [] for k in cases}
+    for rep in range(args.repeats):
+        for name, (env, dt, steps) in cases.items():
+            samples[name].append(_run(env, steps, dt, rep))
+    result: dict[str, Any] = {}
+    for name, runs in samples.items():
+        result[name] = {"steps_per_s": statistics.median(r for r, _ in runs),
+                        "real_time_factor": statistics.median(f for _, f in runs)}
+    peer_rtf = result["highway-env two-way 100 Hz (peer)"]["real_time_factor"]
+    for entry in result.values():
+        entry["rtf_vs_peer"] = entry["real_time_factor"] / peer_rtf
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{'case':40s} {'steps/s':>10s} {'real-time x':>12s} {'vs peer':>9s}")
+        for name, e in result.items():
+            print(f"{name:40s} {e['steps_per_s']:10.0f} {e['real_time_factor']:12.1f} {e['rtf_vs_peer']:9.1f}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
