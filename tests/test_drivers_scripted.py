@@ -1,7 +1,8 @@
 """Scripted driver: protocol, determinism, parameter validation, and closed loops on a small lane-frame plant.
 
-The plant here (column + arm + the suite's single-track equations in lane coordinates) is independent of the env,
-so the driver model is checked on synthetic observations; tests/test_drivers_env.py runs it in the real env.
+The plant here (column + arm + the suite's single-track equations in lane coordinates) is independent of the
+env, so the driver model is checked on synthetic observations; tests/test_drivers_env.py runs it in the real
+env.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ DT = 0.05
 
 
 class LanePlant:
-    """Column (J, b, self-aligning torque / k_r) + arm (angle mode) + single-track vehicle in the lane frame."""
+    """Column (J, b, self-aligning torque / k_r) + arm (angle mode) + single-track vehicle in the lane
+    frame."""
 
     def __init__(self, v: float = 25.0, kappa=lambda s: 0.0, arm: ArmParams = ArmParams(), mode: str = "angle",
                  visibility: float = 200.0, e_y0: float = 0.0, h: float = 0.002) -> None:

@@ -2,9 +2,10 @@
 
 - :mod:`sharedenv.drivers.base`: the :class:`Driver` protocol and :class:`BaseDriver`.
 - :mod:`sharedenv.drivers.scripted`: :class:`ScriptedDriver` and its :class:`DriverParams`.
-- :mod:`sharedenv.drivers.population`: :func:`sample_population`, :func:`load_population` (agents/populations).
-- :mod:`sharedenv.drivers.human`: keyboard / joystick drivers, real-time pacing, session logs, ``sharedenv play``
-  (imports pygame lazily: not re-exported here).
+- :mod:`sharedenv.drivers.population`: :func:`sample_population`, :func:`load_population`
+  (agents/populations).
+- :mod:`sharedenv.drivers.human`: keyboard / joystick drivers, real-time pacing, session logs, ``sharedenv
+  play`` (imports pygame lazily: not re-exported here).
 """
 
 from __future__ import annotations

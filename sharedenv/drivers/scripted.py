@@ -116,7 +116,7 @@ class DriverParams:
     abort_duration: float = 2.5
     """Duration of the return to the right lane when aborting an overtake [s] (assumption: hurried lane
     change)."""
-    evade_offset: float = -1.2
+    evade_offset: float = -1.5
     """Lateral target of an evasion, from the right-lane centre, + left [m] (the NMPC's lower bound is −1.5
     m)."""
     evade_duration: float = 1.5
@@ -125,6 +125,9 @@ class DriverParams:
     """Speed the driver wants to drive [m/s] (90 km/h, the paper's corrective scenario)."""
     speed_margin: float = 2.0
     """A lead vehicle slower than desired_speed − speed_margin is worth overtaking [m/s]."""
+    overtake_delay: float = 0.0
+    """Earliest time after the episode start at which the driver considers overtaking [s] (its intention; a
+    study can set it to the scenario's overtake cue)."""
     overtake_distance: float = 60.0
     """Largest distance to the lead vehicle at which the driver starts an overtake [m]."""
     gap_acceptance: float = 3.0
@@ -175,6 +178,7 @@ class DriverParams:
         _check_range(self, "evade_duration", 0.3, 6.0)
         _check_range(self, "desired_speed", 1.0, 60.0)
         _check_range(self, "speed_margin", 0.0, 20.0)
+        _check_range(self, "overtake_delay", 0.0, 600.0)
         _check_range(self, "overtake_distance", 5.0, 300.0)
         _check_range(self, "gap_acceptance", 0.0, 30.0)
         _check_range(self, "safety_margin", 0.0, 10.0)
@@ -343,7 +347,8 @@ class ScriptedDriver(BaseDriver):
             if threat is not None:
                 self._decide("evade", "perceive_invasion")
                 return
-            if (self.overtake_enabled and k >= self._next_overtake_step and lead is not None
+            if (self.overtake_enabled and k >= self._next_overtake_step and t >= p.overtake_delay
+                    and lead is not None
                     and 0.0 < lead[1] <= p.overtake_distance
                     and v + lead[3] < p.desired_speed - p.speed_margin
                     and abs(e_y) < 0.5 and self._apparent_gap(obs, slots, v) >= p.gap_acceptance):
@@ -437,7 +442,6 @@ def _invader(slots: np.ndarray, v: float, e_y: float, margin: float = 0.3) -> np
         l_meet = lat + vl * min(t_meet, 3.0)
         half = _EGO_WIDTH / 2 + 0.5 + margin  # ego half width + a motorcycle / car half width guess + margin
         moving_in = (lat - e_y) * vl < 0.0 or abs(lat - e_y) < half
-        came_from_side = abs(lat) > 0.5 or abs(vl) > 0.3
-        if moving_in and came_from_side and abs(l_meet - e_y) < half and dv < -v - 1.0:
+        if moving_in and abs(l_meet - e_y) < half and dv < -v - 1.0:
             return r
     return None
