@@ -528,23 +528,28 @@ class SharedSteeringNMPC:
 
     # ------------------------------------------------------------------ converged NLP
     def _build_nlp(self) -> None:
+        """The same problem as a multiple-shooting NLP: w = [u (N), s (N), σ (N), x_1..x_N (N·NX)]."""
         cfg, L, N = self.config, self._L, self.config.N
         step = _rk4(continuous_model(self.vehicle, self.steering), cfg.Ts, cfg.rk4_steps)
-        w = ca.SX.sym("w", L.nv)
+        w = ca.SX.sym("w", L.nv + N * NX)
         p = ca.SX.sym("p", L.np)
-        u, s, sig = w[:N], w[N:2 * N], w[2 * N:]
+        u, s, sig = w[:N], w[N:2 * N], w[2 * N:3 * N]
+        X = ca.reshape(w[3 * N:], NX, N)
         x0, lam, rho = p[L.p_x0], p[L.p_lam], p[L.p_rho]
         eyu, eyl = p[L.p_eyu], p[L.p_eyl]
         Xr, Yr, Pr, Rr = _reference(x0, rho, cfg)
         refs = {IX: Xr, IY: Yr, IPSI: Pr, IR: Rr}
         idx, wt = _tracked(cfg)
         lam_c = ca.fmax(lam, cfg.authority_min)
-        x = x0
         J: Any = 0.0
-        g, lbg, ubg, xs = [], [], [], [x0]
+        g, lbg, ubg = [], [], []
+        x_prev, sim = x0, [x0]
         for k in range(N):
-            x = step(x, u[k], rho[k], lam)
-            xs.append(x)
+            x = X[:, k]
+            g.append(x - step(x_prev, u[k], rho[k], lam))                # dynamics (13)
+            lbg += [0.0] * NX
+            ubg += [0.0] * NX
+            sim.append(step(sim[-1], u[k], rho[k], lam))
             J += cfg.w_dT * (u[k] / lam_c) ** 2
             for i, wi in zip(idx, wt, strict=True):
                 J += wi * (x[i] - (refs[i][k + 1] if i in refs else 0.0)) ** 2
@@ -555,14 +560,15 @@ class SharedSteeringNMPC:
                   x[IT] - tb, x[IT] + tb]
             lbg += [0.0, -ca.inf, -cfg.r_max, -ca.inf, -ca.inf, 0.0]
             ubg += [ca.inf, 0.0, ca.inf, cfg.r_max, 0.0, ca.inf]
+            x_prev = x
         self._nlp = ca.nlpsol("nmpc_nlp", "ipopt", {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)},
                               {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10,
                                                               "acceptable_tol": 1e-8}})
-        self._rollout = ca.Function("nmpc_rollout", [w, p], [ca.horzcat(*xs).T])
+        self._simulate = ca.Function("nmpc_simulate", [w, p], [ca.vec(ca.horzcat(*sim[1:]))])
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._lbw = np.r_[np.full(N, -cfg.torque_rate_max), np.zeros(2 * N)]
-        self._ubw = np.r_[np.full(N, cfg.torque_rate_max), np.full(2 * N, np.inf)]
-        self._w0 = np.zeros(L.nv)
+        self._lbw = np.r_[np.full(N, -cfg.torque_rate_max), np.zeros(2 * N), np.full(N * NX, -np.inf)]
+        self._ubw = np.r_[np.full(N, cfg.torque_rate_max), np.full(2 * N + N * NX, np.inf)]
+        self._w0 = np.zeros(L.nv + N * NX)
 
     # ------------------------------------------------------------------ API
     def reset(self) -> None:
@@ -671,10 +677,11 @@ class SharedSteeringNMPC:
 
     def _solve_converged(self, xa: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray, int] | None:
         N = self.config.N
-        self._w0[:N] = self._ubar
+        w0 = self._w0
+        w0[:N] = self._ubar
+        w0[3 * N:] = self._simulate(w0, self._p).full().ravel()     # states: rollout of the shifted plan
         try:
-            sol = self._nlp(x0=self._w0, p=self._p, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
-                            ubg=self._ubg)
+            sol = self._nlp(x0=w0, p=self._p, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
         except RuntimeError:
             return None
         stats = self._nlp.stats()
@@ -684,9 +691,8 @@ class SharedSteeringNMPC:
         u_new = w[:N].copy()
         if not self._checked(u_new, float(xa[IT]), lam):
             return None
-        w[:N] = u_new
-        self._w0[N:] = np.r_[w[N + 1:2 * N], w[2 * N - 1], w[2 * N + 1:], w[-1]]
-        pred = self._rollout(w, self._p).full()
+        w0[N:3 * N] = np.r_[w[N + 1:2 * N], w[2 * N - 1], w[2 * N + 1:3 * N], w[3 * N - 1]]
+        pred = np.vstack([xa, w[3 * N:].reshape(N, NX)])
         return u_new, pred, int(stats.get("iter_count", 0))
 
     def _fallback(self, xa: np.ndarray, lam: float, t0: float) -> NmpcSolution:
