@@ -391,9 +391,12 @@ class EpisodeSpec:
     """Nominal time the motorcycle's front reaches the ego's front [s]."""
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (tuples become lists, nan stays a float)."""
-        return {f.name: (list(v) if isinstance(v, tuple) else v)
-                for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+        """Strict-JSON-ready dict: tuples become lists, nan (absent truck / motorcycle) becomes None."""
+        def plain(v: Any) -> Any:
+            if isinstance(v, tuple):
+                return [plain(x) for x in v]
+            return None if isinstance(v, float) and math.isnan(v) else v
+        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
 def overtake_duration(gap: float, truck_length: float, ego_length: float, v_truck: float,

@@ -78,10 +78,10 @@ def test_validation_error_in_a_user_file(tmp_path: Path) -> None:
 def test_sampling_is_reproducible(name: str) -> None:
     cfg = load_scenario(name)
     a = [sample_episode(cfg, np.random.default_rng(7)) for _ in range(2)]
-    assert a[0] == a[1] or (json.dumps(a[0].to_dict()) == json.dumps(a[1].to_dict()))  # nan != nan
+    assert a[0].to_dict() == a[1].to_dict()
     b = sample_episode(cfg, np.random.default_rng(8))
-    assert json.dumps(a[0].to_dict()) != json.dumps(b.to_dict())
-    json.dumps(a[0].to_dict())  # JSON-ready for the log meta
+    assert a[0].to_dict() != b.to_dict()
+    json.dumps(a[0].to_dict(), allow_nan=False)  # strict JSON for the log meta
 
 
 def _within_ranges(cfg: ScenarioConfig, spec: EpisodeSpec) -> None:
