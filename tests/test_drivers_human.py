@@ -309,3 +309,16 @@ def test_play_parser():
     assert args.deadzone == 0.1 and args.invert and callable(args.func)
     with pytest.raises(SystemExit):
         parser.parse_args(["play", "highway"])
+
+
+def test_play_command_runs_the_env_headless_and_saves_a_loadable_session(tmp_path, capsys):
+    pytest.importorskip("sharedenv.env")
+    from sharedenv.cli import main
+
+    out = tmp_path / "session.npz"
+    assert main(["play", "evasive", "--max-steps", "6", "--seed", "2", "--out", str(out)]) == 0
+    log = SessionLog.load(out)
+    assert len(log) == 6 and log.meta["env_id"] == "sharedenv/Evasive-v0" and log.meta["seed"] == 2
+    assert log.episode is not None and len(log.episode) == 6
+    assert np.array_equal(log.episode["action"], np.array(log.action))
+    assert "session KPIs (6 steps)" in capsys.readouterr().out

@@ -36,7 +36,7 @@ from sharedenv.observation import OBS_NAMES, OBS_SIZE
 
 __all__ = [
     "KeyboardMapping", "KeyboardDriver", "JoystickMapping", "JoystickDriver", "RealTimePacer", "SessionLog",
-    "INFO_KEYS", "run_session", "add_parser",
+    "INFO_KEYS", "run_session", "session_kpis", "add_parser",
 ]
 
 INFO_KEYS = ("authority", "torque_mpc", "torque_motor", "torque_driver", "steering_angle", "e_y", "ttc",
@@ -369,7 +369,7 @@ def run_session(env: Any, driver: Any, pacer: RealTimePacer | None = None, max_s
     The driver's ``paused`` / ``quit_requested`` attributes (if any) are honoured after each ``predict``.
     Returns the session log with the env's episode log attached (``env.unwrapped.episode_log``, if present).
     """
-    log = log or SessionLog()
+    log = SessionLog() if log is None else log
     obs, _ = env.reset(seed=seed)
     driver.reset(seed)
     if pacer is not None:
@@ -400,22 +400,30 @@ def run_session(env: Any, driver: Any, pacer: RealTimePacer | None = None, max_s
     return log
 
 
+def session_kpis(log: SessionLog) -> dict[str, Any] | None:
+    """The session's KPIs (``sharedenv.kpi.episode_kpis`` of its episode log as a dict), None if unavailable."""
+    if log.episode is None or not len(log.episode):
+        return None
+    try:
+        from sharedenv.kpi import episode_kpis
+    except ImportError:
+        return None
+    kpis = episode_kpis(log.episode)
+    return kpis.as_dict() if hasattr(kpis, "as_dict") else dict(vars(kpis))
+
+
 def _print_kpis(log: SessionLog) -> None:
-    kpis: Any = None
-    if log.episode is not None and len(log.episode):
-        try:
-            from sharedenv.kpi import episode_kpis
-        except ImportError:
-            episode_kpis = None
-        if episode_kpis is not None:
-            kpis = episode_kpis(log.episode)
+    kpis = session_kpis(log)
     if kpis is None:
-        print(f"session: {len(log)} steps (no KPI module available)")
+        print(f"session: {len(log)} steps (no episode log / KPI module)")
         return
-    items = kpis.items() if isinstance(kpis, Mapping) else dataclasses.asdict(kpis).items()
-    print("session KPIs:")
-    for key, value in items:
-        print(f"  {key:28s} {value}")
+    print(f"session KPIs ({len(log)} steps):")
+    for key, value in kpis.items():
+        if key == "events":
+            outcomes = [e.get("outcome") for e in value] if isinstance(value, list) else value
+            print(f"  {'events':24s} {len(value)}: {outcomes}")
+        else:
+            print(f"  {key:24s} {value}")
 
 
 def _play(args: argparse.Namespace) -> int:
@@ -431,7 +439,8 @@ def _play(args: argparse.Namespace) -> int:
         kwargs["scenario"] = args.scenario
     env = gym.make(env_id, **kwargs)
     pg = _pygame()
-    pg.init()
+    pg.display.init()  # no pg.init(): the audio subsystem is not needed (and fails on machines without sound)
+    pg.joystick.init()
     driver: BaseDriver
     if args.device == "keyboard":
         driver = KeyboardDriver(action_mode=args.action_mode, use_key_state=True)
