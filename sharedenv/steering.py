@@ -7,10 +7,11 @@ numba-compiled call, :meth:`ExecutionLoop.advance`. Each substep of length h:
    ``torque_ref_end`` over the period (substep k uses the value at t = (k+1)·h) and is saturated to
    ``±min(λ, gear·k_t·i_max)``: |T_mpc| ≤ λ (eq. 17-19).
 2. **PID** (1 kHz, voltage out): e = T_ref − T_meas with T_meas = gear·k_t·i (the motor torque at the column);
-   u = K_p·e + I + D. Integrator by Tustin, I += K_i·h·(e + e_prev)/2; derivative on the measurement with a
-   first-order low-pass of time constant ``d_filter`` (Tustin), so a reference step gives no derivative kick.
-   Anti-windup by clamping: I is frozen while the voltage is at ±u_max or the current at ±i_max and e pushes
-   further into the limit; |I| ≤ u_max. u is clipped to ±u_max.
+   u = K_p·e + I + D + c·k_e·gear·ω (back-EMF feed-forward, c = ``emf_feedforward``). Integrator by Tustin,
+   I += K_i·h·(e + e_prev)/2; derivative on the measurement with a first-order low-pass of time constant
+   ``d_filter`` (Tustin), so a reference step gives no derivative kick. Anti-windup by clamping: I is frozen
+   while the voltage is at ±u_max or the current at ±i_max and e pushes further into the limit; |I| ≤ u_max.
+   u is clipped to ±u_max.
 3. **EPS motor** (column type, Parmar & Hung 2004): L·di/dt = u − R·i − k_e·ω_m with ω_m = gear·ω and
    k_e = k_t, integrated exactly over h with u and ω held (a first-order lag, τ_e = L/R ≈ 2.6 ms); |i| ≤ i_max.
    The motor inertia is lumped into the column inertia J. The column receives T_motor = gear·k_t·ī, ī the mean
@@ -30,11 +31,13 @@ itself (its helper ``_derivatives`` and :func:`sharedenv.vehicle.fiala_force` li
 here. The numba cache key of the kernel includes a hash of ``vehicle.py``'s source, so editing the vehicle
 model never reuses a stale compiled loop.
 
-Tuned torque loop (PI with the zero on the electrical pole, K_i/K_p = R/L; ``PidGains`` defaults), measured
-with :func:`step_response` at 25 m/s, driver holding the wheel (input_mode 1, θ* = 0), λ = 12 N·m,
-0 -> 3 N·m step: rise time (10-90 %) ≈ 15 ms, overshoot ≈ 1 %, 2 % settling ≈ 26 ms; closed-loop
--3 dB bandwidth ≈ 22 Hz. tests/test_steering.py asserts rise time ≤ 25 ms, overshoot ≤ 5 %,
-settling ≤ 60 ms and a -3 dB bandwidth between 15 and 30 Hz.
+Tuned torque loop (``PidGains`` defaults): PI with its zero on the electrical pole (K_i/K_p = R/L) and full
+back-EMF feed-forward, so the closed loop is first order with ω_c = K_p·gear·k_t/L ≈ 2π·20 Hz. Measured with
+:func:`step_response` (25 m/s, driver holding the wheel: input_mode 1, θ* = 0, λ = 12 N·m, 0 -> 3 N·m step):
+rise time (10-90 %) 17 ms, overshoot 0.0 %, 2 % settling 30 ms; -3 dB bandwidth ≈ 21 Hz (gain 0.82 at 15 Hz,
+0.58 at 30 Hz). Hands-off (input_mode 0) gives the same response: the feed-forward decouples the column motion.
+tests/test_steering.py asserts 8 ms ≤ rise ≤ 25 ms, overshoot ≤ 5 %, settling ≤ 60 ms, and a -3 dB bandwidth
+between 15 and 30 Hz.
 """
 
 from __future__ import annotations
