@@ -43,7 +43,7 @@ class RoadConfig:
     """Width of the paved shoulder outside each outer lane line [m]; the road edge is its outer edge."""
     length: float = 3000.0
     """Total length of the road along the right-lane centre line [m]."""
-    segments: tuple[tuple[float, ...], ...] = ()
+    segments: tuple[tuple[float, float], ...] = ()
     """Curvature profile: ``(length [m], curvature [1/m], + left)`` pieces from s = 0; the rest straight."""
 
     def __post_init__(self) -> None:

@@ -30,8 +30,8 @@ __all__ = [
     "scenario_names", "overtake_duration",
 ]
 
-Range = tuple[float, ...]
-"""[low, high] (a 2-tuple; annotated with ... because config._coerce mis-handles fixed-length tuples)."""
+Range = tuple[float, float]
+"""[low, high], low ≤ high, drawn uniformly."""
 
 
 def _check_interval(obj: object, name: str, low: float, high: float) -> None:
