@@ -196,6 +196,32 @@ def test_higher_authority_gives_larger_torque(rti, e_y, lam_lo, dlam, sign):
     assert abs(torques[1]) >= abs(torques[0]) - 1e-9
 
 
+@pytest.mark.parametrize("rho", [1 / 300, -1 / 300])
+def test_curved_road_reference_from_curvature(rti, plant, rho):
+    """A curve starting at t = 0 (R = 300 m, 90 km/h): with the curvature profile the car follows the lane;
+    told nothing about the curve it ends far off the centre."""
+    N = rti.config.N
+
+    def run(curvature: np.ndarray | None) -> np.ndarray:
+        rti.reset()
+        plant.reset(0.0, 25.0)
+        T, ey = 0.0, []
+        for _ in range(100):
+            x0 = plant.local_state()
+            x0[IT] = T
+            sol = rti.solve(x0, 8.0, curvature=curvature)
+            assert sol.ok
+            plant.advance(sol.torque_start, sol.torque, 8.0, curvature=rho)
+            T = sol.torque
+            ey.append(plant.state[IEY])
+        return np.asarray(ey)
+
+    ey = run(np.full(N + 1, rho))
+    assert np.abs(ey).max() < 0.25 and abs(ey[-1]) < 0.03
+    assert plant.state[IR] == pytest.approx(rho * 25.0, rel=0.05)
+    assert np.abs(run(None)[-1]) > 0.5
+
+
 def test_nan_state_gives_flagged_fallback(rti):
     rti.reset()
     x0 = np.zeros(NX)
