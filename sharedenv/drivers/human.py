@@ -316,8 +316,10 @@ class SessionLog:
             self.info[k].append(_info_value(k, info.get(k)))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {"t": np.asarray(self.t, dtype=np.float64), "action": np.asarray(self.action, dtype=np.float64),
-               "obs": np.asarray(self.obs, dtype=np.float32).reshape(len(self.obs), OBS_SIZE)}
+        """The recorded steps as arrays: t, action (T,), obs (T, OBS_SIZE) and info_<key> (T,)."""
+        out: dict[str, np.ndarray] = {
+            "t": np.asarray(self.t, dtype=np.float64), "action": np.asarray(self.action, dtype=np.float64),
+            "obs": np.asarray(self.obs, dtype=np.float32).reshape(len(self.obs), OBS_SIZE)}
         out.update({f"info_{k}": np.asarray(v, dtype=np.float64) for k, v in self.info.items()})
         return out
 
@@ -332,8 +334,8 @@ class SessionLog:
         meta = dict(self.meta, obs_names=list(OBS_NAMES), info_keys=list(INFO_KEYS))
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:
-            meta_json = np.array(json.dumps(meta, sort_keys=True, default=str))
-            np.savez_compressed(fh, meta=meta_json, **self.arrays())
+            arrays = dict(self.arrays(), meta=np.array(json.dumps(meta, sort_keys=True, default=str)))
+            np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]  # (stubs: allow_pickle)
         tmp.replace(path)
         if self.episode is not None:
             self.episode.save(self.episode_path(path))

@@ -356,8 +356,7 @@ class ScriptedDriver(BaseDriver):
                 self._plan = _Plan(t, self._plan(t), LANE_WIDTH, p.lane_change_duration)
                 self.events.append((k, "overtake"))
         elif self.phase == "overtake":
-            passed = lead is None or lead[1] < -(lead[5] / 2 + _EGO_LENGTH / 2 + p.return_gap)
-            if passed:
+            if lead is None or lead[1] < -(lead[5] / 2 + _EGO_LENGTH / 2 + p.return_gap):  # passed
                 self.phase = "return"
                 self._plan = _Plan(t, self._plan(t), 0.0, p.lane_change_duration)
                 self.events.append((k, "return"))
