@@ -1,0 +1,487 @@
+"""``sharedenv train``: stable-baselines3 policies (PPO, SAC) trained as RL surrogate drivers.
+
+The surrogate is the env's agent, i.e. the *driver*. Its reward is the env's documented driver reward
+(:class:`sharedenv.env.RewardConfig`: progress, lane keeping, effort, off-road, overtake bonus, crash
+penalty); it perceives the observation late by its reaction time (:class:`~sharedenv.drivers.wrappers.
+ReactionDelay`) and through fixed scales (:class:`~sharedenv.drivers.wrappers.ScaledObservation`). The natural
+training condition is ``arbitration = "manual"`` (λ = 0: the surrogate must steer by itself); any other
+arbitration variant trains a driver used to that automation.
+
+Hyperparameters are data (``agents/training/<use_case>-<algo>.toml``, loaded and validated as
+:class:`TrainConfig`; an unknown key or out-of-range value raises ConfigError naming the file and the key);
+command-line options override the file. Runs are reproducible: with ``n_envs = 1`` two runs with one seed give
+bit-identical parameters (``torch.manual_seed`` through SB3's ``set_random_seed``, deterministic torch
+algorithms, one torch thread, seeded envs). ``n_envs > 1`` steps the envs in parallel processes (SB3's
+SubprocVecEnv); the rollout order then differs from ``n_envs = 1``, each run is still reproducible.
+
+The saved zip is an ordinary SB3 model file plus one member ``sharedenv.json`` (the algorithm, use case,
+scenario, arbitration, action mode, reaction time and observation scales, the command and the training time),
+which :class:`sharedenv.drivers.surrogate.SurrogateDriver` reads to drive exactly as in training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import shlex
+import sys
+import time
+import zipfile
+from collections.abc import Callable, Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import sharedenv  # noqa: F401  (registers the envs)
+from sharedenv.config import ConfigError, _check_range, _choice, _positive, load_toml
+from sharedenv.drivers.wrappers import OBS_SCALE, ReactionDelay, ScaledObservation
+from sharedenv.scenario import ScenarioConfig, load_scenario
+
+__all__ = [
+    "ALGOS", "USE_CASES", "METADATA_NAME", "PpoParams", "SacParams", "TrainConfig", "TrainResult",
+    "config_path", "load_config", "make_env", "build_model", "evaluate", "train", "add_parser",
+]
+
+ALGOS = ("ppo", "sac")
+USE_CASES = ("corrective", "evasive")
+ACTION_MODES = ("angle", "torque")
+METADATA_NAME = "sharedenv.json"
+"""The zip member holding the surrogate's metadata."""
+ENV_IDS = {"corrective": "sharedenv/Corrective-v0", "evasive": "sharedenv/Evasive-v0"}
+
+
+@dataclasses.dataclass(frozen=True)
+class PpoParams:
+    """PPO hyperparameters (Schulman et al. 2017; SB3 names)."""
+
+    learning_rate: float = 3e-4
+    """Adam step size [-]."""
+    n_steps: int = 1024
+    """Rollout length per env between updates [steps]."""
+    batch_size: int = 64
+    """Minibatch size [samples]."""
+    n_epochs: int = 10
+    """Passes over each rollout [-]."""
+    gamma: float = 0.99
+    """Discount factor per 50 ms step [-]."""
+    gae_lambda: float = 0.95
+    """GAE λ [-]."""
+    clip_range: float = 0.2
+    """PPO ratio clip [-]."""
+    ent_coef: float = 0.0
+    """Entropy bonus weight [-]."""
+    vf_coef: float = 0.5
+    """Value loss weight [-]."""
+    max_grad_norm: float = 0.5
+    """Gradient norm clip [-]."""
+    log_std_init: float = -1.0
+    """Initial log standard deviation of the Gaussian policy (normalised action) [-]."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the policy and of the value MLP [-]."""
+
+    def __post_init__(self) -> None:
+        _check_range(self, "learning_rate", 0.0, 1.0, low_open=True)
+        _check_range(self, "n_steps", 2, 1_000_000)
+        _check_range(self, "batch_size", 2, 1_000_000)
+        _check_range(self, "n_epochs", 1, 1000)
+        _check_range(self, "gamma", 0.0, 1.0)
+        _check_range(self, "gae_lambda", 0.0, 1.0)
+        _check_range(self, "clip_range", 0.0, 1.0, low_open=True)
+        _check_range(self, "ent_coef", 0.0, 1.0)
+        _check_range(self, "vf_coef", 0.0, 10.0)
+        _positive(self, "max_grad_norm")
+        _check_range(self, "log_std_init", -10.0, 2.0)
+        _check_net_arch(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class SacParams:
+    """SAC hyperparameters (Haarnoja et al. 2018; SB3 names; entropy coefficient tuned automatically)."""
+
+    learning_rate: float = 3e-4
+    """Adam step size [-]."""
+    buffer_size: int = 200_000
+    """Replay buffer capacity [transitions]."""
+    learning_starts: int = 1000
+    """Random-action transitions before the first update [steps]."""
+    batch_size: int = 256
+    """Minibatch size [samples]."""
+    tau: float = 0.005
+    """Target network Polyak coefficient [-]."""
+    gamma: float = 0.99
+    """Discount factor per 50 ms step [-]."""
+    train_freq: int = 1
+    """Env steps between updates [steps]."""
+    gradient_steps: int = 1
+    """Gradient steps per update [-]."""
+    ent_coef_init: float = 0.1
+    """Initial entropy coefficient of the automatic tuning (SB3 ``ent_coef = "auto_<x>"``) [-]."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the actor and of each critic [-]."""
+
+    def __post_init__(self) -> None:
+        _check_range(self, "learning_rate", 0.0, 1.0, low_open=True)
+        _check_range(self, "buffer_size", 1, 10_000_000)
+        _check_range(self, "learning_starts", 0, 10_000_000)
+        _check_range(self, "batch_size", 1, 1_000_000)
+        _check_range(self, "tau", 0.0, 1.0, low_open=True)
+        _check_range(self, "gamma", 0.0, 1.0)
+        _check_range(self, "train_freq", 1, 100_000)
+        _check_range(self, "gradient_steps", 1, 1000)
+        _check_range(self, "ent_coef_init", 0.0, 10.0, low_open=True)
+        _check_net_arch(self)
+
+
+def _check_net_arch(obj: PpoParams | SacParams) -> None:
+    arch = obj.net_arch
+    if not arch or any(isinstance(w, bool) or not isinstance(w, int) or not 1 <= w <= 4096 for w in arch):
+        raise ConfigError(f"{type(obj).__name__}.net_arch = {arch!r}: expected 1+ layer widths in [1, 4096]")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run of a surrogate driver (file: ``agents/training/<use_case>-<algo>.toml``)."""
+
+    use_case: str = "corrective"
+    """"corrective" (sharedenv/Corrective-v0) or "evasive" (sharedenv/Evasive-v0)."""
+    algo: str = "ppo"
+    """"ppo" or "sac"."""
+    scenario: str = ""
+    """Shipped scenario name or TOML path ("" = the use case's default scenario)."""
+    scenario_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Nested scenario overrides (e.g. ``{duration = 20.0}``), validated by the scenario loader."""
+    arbitration: str = "manual"
+    """Arbitration variant during training ("manual" = λ = 0, the surrogate steers alone)."""
+    action_mode: str = "angle"
+    """"angle" (intended wheel angle through the arm model) or "torque"."""
+    reaction_time: float = 0.2
+    """Perception delay of the observation [s] (rounded to 50 ms steps)."""
+    timesteps: int = 100_000
+    """Total env steps of training (summed over the parallel envs) [steps]."""
+    seed: int = 0
+    """Seed of torch, numpy, the action noise and the training envs (env i gets seed + i)."""
+    n_envs: int = 1
+    """Parallel envs (> 1: SB3 SubprocVecEnv, one process each)."""
+    eval_every: int = 20_000
+    """Evaluate every this many env steps (0 = never) [steps]."""
+    eval_episodes: int = 5
+    """Episodes per evaluation, on the fixed seeds eval_seed, eval_seed + 1, ... [-]."""
+    eval_seed: int = 10_000
+    """First seed of the evaluation episodes (disjoint from the training seeds)."""
+    ppo: PpoParams = dataclasses.field(default_factory=PpoParams)
+    """Used when algo = "ppo"."""
+    sac: SacParams = dataclasses.field(default_factory=SacParams)
+    """Used when algo = "sac"."""
+
+    def __post_init__(self) -> None:
+        _choice(self, "use_case", USE_CASES)
+        _choice(self, "algo", ALGOS)
+        _choice(self, "action_mode", ACTION_MODES)
+        if not isinstance(self.arbitration, str) or not self.arbitration:
+            raise ConfigError(f"TrainConfig.arbitration = {self.arbitration!r}: expected a variant name")
+        _check_range(self, "reaction_time", 0.0, 3.0)
+        _check_range(self, "timesteps", 1, 100_000_000)
+        _check_range(self, "seed", 0, 2**31 - 1)
+        _check_range(self, "n_envs", 1, 256)
+        _check_range(self, "eval_every", 0, 100_000_000)
+        _check_range(self, "eval_episodes", 1, 10_000)
+        _check_range(self, "eval_seed", 0, 2**31 - 1)
+
+    def scenario_config(self) -> ScenarioConfig:
+        """The validated scenario of this run."""
+        return load_scenario(self.scenario or self.use_case, overrides=self.scenario_overrides or None)
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What :func:`train` returns."""
+
+    model: Any
+    """The trained SB3 model."""
+    config: TrainConfig
+    seconds: float
+    """Wall time of ``model.learn`` (periodic evaluations included) [s]."""
+    evaluations: list[dict[str, Any]]
+    """One entry per periodic evaluation (timesteps, mean return, rates); see :func:`evaluate`."""
+    path: Path | None = None
+
+
+# ------------------------------------------------------------------------------------------------ config
+def config_path(use_case: str, algo: str) -> Path:
+    """The shipped hyperparameter file ``agents/training/<use_case>-<algo>.toml``."""
+    entry = resources.files("sharedenv") / "_data" / "agents" / "training" / f"{use_case}-{algo}.toml"
+    return Path(str(entry))
+
+
+def load_config(path: str | Path | None = None, *, use_case: str = "corrective", algo: str = "ppo",
+                overrides: Mapping[str, Any] | None = None) -> TrainConfig:
+    """Load a :class:`TrainConfig` (the shipped file for ``use_case``/``algo`` when ``path`` is None).
+
+    Raises:
+        ConfigError: missing file, invalid TOML, an unknown key, a wrong type or an out-of-range value, naming the
+            file and the key; or a file whose use_case/algo contradicts the ones asked for.
+    """
+    file = Path(path) if path is not None else config_path(use_case, algo)
+    cfg = load_toml(TrainConfig, file, overrides)
+    if path is None and (cfg.use_case, cfg.algo) != (use_case, algo):
+        raise ConfigError(f"{file}: use_case/algo = {cfg.use_case!r}/{cfg.algo!r}, expected {use_case!r}/{algo!r}")
+    return cfg
+
+
+# ------------------------------------------------------------------------------------------------ envs
+def make_env(config: TrainConfig, scenario: ScenarioConfig | None = None) -> gym.Env[np.ndarray, np.ndarray]:
+    """The surrogate's training env: the sharedenv env, the reaction delay, then the fixed scaling."""
+    env = gym.make(ENV_IDS[config.use_case], arbitration=config.arbitration, action_mode=config.action_mode,
+                   scenario=scenario if scenario is not None else config.scenario_config())
+    return ScaledObservation(ReactionDelay(env, config.reaction_time))
+
+
+def _env_factory(config: TrainConfig, scenario: ScenarioConfig) -> Callable[[], gym.Env[np.ndarray, np.ndarray]]:
+    def factory() -> gym.Env[np.ndarray, np.ndarray]:
+        return make_env(config, scenario)
+    return factory
+
+
+def _set_determinism(seed: int) -> None:
+    import torch
+    from stable_baselines3.common.utils import set_random_seed
+
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+    set_random_seed(seed)            # python random, numpy, torch.manual_seed
+
+
+def build_model(config: TrainConfig, env: Any) -> Any:
+    """A fresh SB3 model for ``config`` on the (vectorised) ``env``, seeded by ``config.seed``."""
+    from stable_baselines3 import PPO, SAC
+
+    _set_determinism(config.seed)
+    if config.algo == "ppo":
+        p = config.ppo
+        return PPO("MlpPolicy", env, learning_rate=p.learning_rate, n_steps=p.n_steps, batch_size=p.batch_size,
+                   n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
+                   ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm,
+                   policy_kwargs={"net_arch": {"pi": list(p.net_arch), "vf": list(p.net_arch)},
+                                  "log_std_init": p.log_std_init},
+                   seed=config.seed, device="cpu", verbose=0)
+    s = config.sac
+    return SAC("MlpPolicy", env, learning_rate=s.learning_rate, buffer_size=s.buffer_size,
+               learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
+               train_freq=s.train_freq, gradient_steps=s.gradient_steps, ent_coef=f"auto_{s.ent_coef_init}",
+               policy_kwargs={"net_arch": list(s.net_arch)}, seed=config.seed, device="cpu", verbose=0)
+
+
+# ------------------------------------------------------------------------------------------------ evaluation
+def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, first_seed: int | None = None,
+             env: gym.Env[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+    """Run ``policy.predict`` (deterministic) on episodes with the seeds first_seed, first_seed + 1, ...
+
+    ``policy`` sees the training observation (delayed and scaled). Returns the mean return and length, the
+    fraction of episodes ending in a crash / road departure / full length, the largest |e_y| [m] and the mean
+    per-episode KPIs ``driver_effort``, ``tlc_time_below`` and ``yaw_rate_max`` (sharedenv.kpi).
+    """
+    n = config.eval_episodes if episodes is None else episodes
+    seed0 = config.eval_seed if first_seed is None else first_seed
+    own = env is None
+    env = make_env(config) if env is None else env
+    returns, lengths, crashes, departures, full, ey_max = [], [], [], [], [], 0.0
+    effort, tlc_below, yaw_max = [], [], []
+    try:
+        for i in range(n):
+            obs, _ = env.reset(seed=seed0 + i)
+            while True:
+                action, _ = policy.predict(obs, deterministic=True)
+                obs, _r, terminated, truncated, info = env.step(action)
+                ey_max = max(ey_max, abs(float(info["e_y"])))
+                if terminated or truncated:
+                    break
+            ep = info["episode"]
+            returns.append(float(ep["r"]))
+            lengths.append(int(ep["l"]))
+            crashes.append(bool(ep["crashed"]))
+            departures.append(bool(ep["road_departure"]))
+            full.append(bool(truncated and not terminated))
+            effort.append(float(ep.get("driver_effort") or 0.0))
+            tlc_below.append(float(ep.get("tlc_time_below") or 0.0))
+            yaw_max.append(float(ep.get("yaw_rate_max") or 0.0))
+    finally:
+        if own:
+            env.close()
+    return {
+        "episodes": n, "first_seed": seed0, "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)), "mean_length": float(np.mean(lengths)),
+        "crash_rate": float(np.mean(crashes)), "road_departure_rate": float(np.mean(departures)),
+        "full_episode_rate": float(np.mean(full)), "max_abs_e_y": ey_max,
+        "driver_effort": float(np.mean(effort)), "tlc_time_below": float(np.mean(tlc_below)),
+        "yaw_rate_max": float(np.mean(yaw_max)),
+    }
+
+
+def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
+               evaluations: list[dict[str, Any]]) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    class TqdmCallback(BaseCallback):
+        """A tqdm progress bar over env steps (SB3's own bar needs ``rich``)."""
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, unit="step", desc=f"{config.use_case}-{config.algo}",
+                            dynamic_ncols=True, file=sys.stderr)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    class PeriodicEval(BaseCallback):
+        """Every ``eval_every`` env steps: :func:`evaluate` on the fixed evaluation seeds (own env)."""
+
+        def _on_training_start(self) -> None:
+            self.env = make_env(config)
+            self.next_at = config.eval_every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_at:
+                self.next_at += config.eval_every
+                self._evaluate()
+            return True
+
+        def _evaluate(self) -> None:
+            result = {"timesteps": int(self.num_timesteps), **evaluate(self.model, config, env=self.env)}
+            evaluations.append(result)
+            if verbose:
+                from tqdm.auto import tqdm
+
+                tqdm.write(f"eval @ {result['timesteps']:>8d}: return {result['mean_return']:8.2f} "
+                           f"± {result['std_return']:.2f}, length {result['mean_length']:6.1f}, crash "
+                           f"{result['crash_rate']:.2f}, departure {result['road_departure_rate']:.2f}, "
+                           f"max|e_y| {result['max_abs_e_y']:.2f} m", file=sys.stderr)
+
+        def _on_training_end(self) -> None:
+            if not evaluations or evaluations[-1]["timesteps"] != self.num_timesteps:
+                self._evaluate()
+            self.env.close()
+
+    cbs: list[BaseCallback] = []
+    if progress:
+        cbs.append(TqdmCallback())
+    if config.eval_every > 0:
+        cbs.append(PeriodicEval())
+    return CallbackList(cbs)
+
+
+# ------------------------------------------------------------------------------------------------ training
+def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool = False, verbose: bool = False,
+          command: str | None = None) -> TrainResult:
+    """Train one surrogate; save it to ``out`` (a .zip with the sharedenv metadata) when given."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    scenario = config.scenario_config()
+    _set_determinism(config.seed)
+    vec_cls = SubprocVecEnv if config.n_envs > 1 else DummyVecEnv
+    venv = make_vec_env(_env_factory(config, scenario), n_envs=config.n_envs, seed=config.seed,
+                        vec_env_cls=vec_cls)
+    evaluations: list[dict[str, Any]] = []
+    try:
+        model = build_model(config, venv)
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=config.timesteps,
+                    callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
+        seconds = time.perf_counter() - t0
+    finally:
+        venv.close()
+    result = TrainResult(model=model, config=config, seconds=seconds, evaluations=evaluations)
+    if out is not None:
+        result.path = save(result, out, command=command)
+    return result
+
+
+def metadata(result: TrainResult, command: str | None = None) -> dict[str, Any]:
+    """The ``sharedenv.json`` member of a saved surrogate."""
+    cfg = result.config
+    return {
+        "format": 1, "algo": cfg.algo, "use_case": cfg.use_case, "scenario": cfg.scenario or cfg.use_case,
+        "scenario_overrides": cfg.scenario_overrides, "arbitration": cfg.arbitration,
+        "action_mode": cfg.action_mode, "reaction_time": cfg.reaction_time, "control_dt": 0.05,
+        "obs_scale": [float(x) for x in OBS_SCALE], "seed": cfg.seed, "timesteps": cfg.timesteps,
+        "n_envs": cfg.n_envs, "train_seconds": round(result.seconds, 1), "command": command,
+        "final_evaluation": result.evaluations[-1] if result.evaluations else None,
+    }
+
+
+def save(result: TrainResult, out: str | Path, command: str | None = None) -> Path:
+    """Save the model as an SB3 zip and add the ``sharedenv.json`` metadata member."""
+    path = Path(out)
+    if path.suffix != ".zip":
+        path = path.with_name(path.name + ".zip")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    result.model.save(path)
+    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr(METADATA_NAME, json.dumps(metadata(result, command), indent=2, sort_keys=True))
+    return path
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+def add_parser(subparsers: Any) -> None:
+    """Register ``sharedenv train``."""
+    p = subparsers.add_parser(
+        "train", help="train an RL surrogate driver (stable-baselines3 PPO/SAC)",
+        description="Train a stable-baselines3 policy as a surrogate driver on a sharedenv env (driver reward = "
+                    "the env's reward, observation delayed by the reaction time). Hyperparameters come from "
+                    "agents/training/<use_case>-<algo>.toml (or --config); options override them.")
+    p.add_argument("use_case", choices=USE_CASES, help="the env: corrective (Corrective-v0) or evasive (Evasive-v0)")
+    p.add_argument("--algo", choices=ALGOS, default=None, help="algorithm (default ppo, or the --config file's)")
+    p.add_argument("--config", type=Path, default=None, help="hyperparameter TOML (default: the shipped one)")
+    p.add_argument("--timesteps", type=int, default=None, help="total env steps")
+    p.add_argument("--seed", type=int, default=None, help="seed (torch, numpy, envs)")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (> 1: SubprocVecEnv)")
+    p.add_argument("--arbitration", default=None, help="arbitration variant during training (default manual)")
+    p.add_argument("--reaction-time", type=float, default=None, help="observation delay [s]")
+    p.add_argument("--eval-every", type=int, default=None, help="evaluate every N env steps (0 = never)")
+    p.add_argument("--out", type=Path, default=None, help="output zip (default <use_case>-<algo>.zip)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    overrides = {key: value for key, value in (
+        ("timesteps", args.timesteps), ("seed", args.seed), ("n_envs", args.n_envs),
+        ("arbitration", args.arbitration), ("reaction_time", args.reaction_time),
+        ("eval_every", args.eval_every)) if value is not None}
+    try:
+        if args.config is None:
+            config = load_config(use_case=args.use_case, algo=args.algo or "ppo", overrides=overrides)
+        else:
+            overrides["use_case"] = args.use_case
+            if args.algo is not None:
+                overrides["algo"] = args.algo
+            config = load_config(args.config, overrides=overrides)
+    except ConfigError as exc:
+        print(f"sharedenv train: error: {exc}", file=sys.stderr)
+        return 2
+    out = args.out if args.out is not None else Path(f"{config.use_case}-{config.algo}.zip")
+    command = "sharedenv train " + " ".join(shlex.quote(a) for a in _argv_tail())
+    result = train(config, out, progress=not args.no_progress, verbose=True, command=command)
+    assert result.path is not None
+    final = result.evaluations[-1] if result.evaluations else None
+    print(f"saved {result.path} ({result.path.stat().st_size / 1024:.0f} kB) after {config.timesteps} steps in "
+          f"{result.seconds:.1f} s ({config.timesteps / max(result.seconds, 1e-9):.0f} steps/s)")
+    if final is not None:
+        print("final evaluation: " + json.dumps({k: (round(v, 4) if isinstance(v, float) and math.isfinite(v)
+                                                      else v) for k, v in final.items()}))
+    return 0
+
+
+def _argv_tail() -> Sequence[str]:
+    argv = sys.argv[1:]
+    return argv[argv.index("train") + 1:] if "train" in argv else argv
