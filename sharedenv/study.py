@@ -1,23 +1,23 @@
-"""In-silico studies: the paper's protocol (drivers × events × conditions) run on the envs, scored and reported.
+"""In-silico studies: the paper's protocol (drivers × events × conditions) run on the envs and reported.
 
-A study (:class:`StudyConfig`) crosses a driver population with ``n_events`` episodes per driver and a list of
-conditions (arbitration variants). Common random numbers: the event seed of (driver i, event k) is derived from
-the study seed, i and k only (:func:`event_seed`), so every condition sees the very same events (traffic,
+A study (:class:`StudyConfig`) crosses a driver population with ``n_events`` episodes per driver and a list
+of conditions (arbitration variants). Common random numbers: the event seed of (driver i, event k) is derived
+from the study seed, i and k only (:func:`event_seed`), so every condition sees the very same events (traffic,
 timing, fog) with the very same drivers; conditions differ only in the automation.
 
 Conditions: ``"shared"`` is the paper's shared control (``fuzzy`` for corrective, ``rules`` for evasive);
-``"baseline"`` is the paper's baseline (the arbitration variant ``baseline`` for corrective, ``manual`` driving
-for evasive); any other name is an arbitration spec for :func:`sharedenv.arbitration.make_arbitration` (e.g.
-``fixed:4``, ``fuzzy:mamdani``).
+``"baseline"`` is the paper's baseline (the arbitration variant ``baseline`` for corrective, ``manual``
+driving for evasive); any other name is an arbitration spec for
+:func:`sharedenv.arbitration.make_arbitration` (e.g. ``fixed:4``, ``fuzzy:mamdani``).
 
 Execution. The jobs (condition, driver, event seed) are grouped into batches; :func:`run_batch` is a pure
 function of one batch (no files, no global state that changes results) returning one :class:`EpisodeResult`
 per job. A *backend* maps :func:`run_batch` over batches and yields results as they complete:
 :func:`local_backend` (a ``spawn`` process pool; in-process for one worker) is the default; a Ray backend
 (issue 8) has the same signature. The main process writes each result atomically under ``out/episodes/``
-(``<condition>/<driver>_e<k>.npz`` episode log, then ``.json`` with the job fingerprint, the log digest and the
-KPIs); a rerun with the same configuration skips every episode whose stored files validate and recomputes the
-others, so an interrupted study resumes.
+(``<condition>/<driver>_e<k>.npz`` episode log, then ``.json`` with the job fingerprint, the log digest and
+the KPIs); a rerun with the same configuration skips every episode whose stored files validate and
+recomputes the others, so an interrupted study resumes.
 
 Outputs in ``out``: ``kpis.json`` (:func:`sharedenv.report.build_kpis`; byte-identical for any worker count,
 batching and rerun: records are sorted and KPIs are recomputed from the stored logs), ``events.csv``,
@@ -35,7 +35,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import math
 import multiprocessing
 import os
 import re
@@ -140,8 +139,8 @@ class StudyConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise StudyConfigError(name, f"{v!r}; allowed an integer ≥ {low}")
-        if self.n_drivers is not None and (isinstance(self.n_drivers, bool) or not isinstance(self.n_drivers, int)
-                                           or self.n_drivers < 1):
+        nd = self.n_drivers
+        if nd is not None and (isinstance(nd, bool) or not isinstance(nd, int) or nd < 1):
             raise StudyConfigError("n_drivers", f"{self.n_drivers!r}; allowed None or an integer ≥ 1")
         if self.action_mode not in ("angle", "torque"):
             raise StudyConfigError("action_mode", f"{self.action_mode!r}; allowed 'angle' or 'torque'")
@@ -181,8 +180,8 @@ class StudyConfig:
     def population(self) -> list[DriverParams]:
         """All drivers of the population (validated)."""
         if self.drivers.startswith("surrogate:"):
-            raise StudyConfigError("drivers", f"{self.drivers!r}: surrogate drivers are not available yet; use "
-                                   "a scripted population name or TOML path")
+            raise StudyConfigError("drivers", f"{self.drivers!r}: surrogate drivers are not available yet; "
+                                   "use a scripted population name or TOML path")
         try:
             return load_population(self.drivers)
         except ConfigError as exc:
@@ -241,7 +240,7 @@ class EpisodeResult:
 
 
 def make_jobs(config: StudyConfig) -> list[Job]:
-    """All jobs of a study, ordered by (driver, event, condition); the event seeds are shared by conditions."""
+    """All jobs of a study, ordered by (driver, event, condition); conditions share the event seeds."""
     jobs = []
     for i, params in enumerate(config.selected_drivers()):
         for k in range(config.n_events):
@@ -290,8 +289,9 @@ def run_episode(env: Any, driver: DriverParams, seed: int) -> EpisodeLog:
     obs, _ = env.reset(seed=seed)
     spec = env.unwrapped.episode_spec
     params = dataclasses.replace(driver, overtake_delay=spec.overtake_time)
-    agent = ScriptedDriver(params, action_mode=env.unwrapped.action_mode, dt=env.unwrapped.plant_config.rates.control_dt,
-                           driver_input=env.unwrapped.driver_input, overtake=spec.truck_enabled)
+    base = env.unwrapped
+    agent = ScriptedDriver(params, action_mode=base.action_mode, dt=base.plant_config.rates.control_dt,
+                           driver_input=base.driver_input, overtake=spec.truck_enabled)
     agent.reset(seed)
     done = False
     while not done:
@@ -358,10 +358,12 @@ def _store(result: EpisodeResult, root: Path, fingerprint: str) -> None:
               "arbitration": job.arbitration, "driver": job.driver.name, "driver_index": job.driver_index,
               "event": job.event, "seed": job.seed, "log_digest": result.log.digest(),
               "kpis": result.kpis.as_dict(), "wall_time_s": result.wall_time}
-    _write_atomic(root / f"{job.stem}.json", json.dumps(record, sort_keys=True, indent=1, allow_nan=False) + "\n")
+    text = json.dumps(record, sort_keys=True, indent=1, allow_nan=False) + "\n"
+    _write_atomic(root / f"{job.stem}.json", text)
 
 
-def _load(job: Job, root: Path, fingerprint: str, use_case: str) -> tuple[EpisodeLog, EpisodeKpis, float] | None:
+def _load(job: Job, root: Path, fingerprint: str,
+          use_case: str) -> tuple[EpisodeLog, EpisodeKpis, float] | None:
     """A stored episode if its files exist and validate (fingerprint, log digest, KPIs); else None."""
     js, npz = root / f"{job.stem}.json", root / f"{job.stem}.npz"
     if not js.is_file():
@@ -499,9 +501,10 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
 
 # ------------------------------------------------------------------------------------------------ CLI
 
-_FLAGS = {"use_case": "use_case", "drivers": "--population", "n_drivers": "--drivers", "n_events": "--events",
-          "conditions": "--conditions", "seed": "--seed", "workers": "--workers", "scenario": "--scenario/--set",
-          "overrides": "--set", "action_mode": "--action-mode", "out": "--out"}
+_FLAGS = {"use_case": "use_case", "drivers": "--population", "n_drivers": "--drivers",
+          "n_events": "--events", "conditions": "--conditions", "seed": "--seed", "workers": "--workers",
+          "scenario": "--scenario/--set", "overrides": "--set", "action_mode": "--action-mode",
+          "out": "--out"}
 
 
 def positive_int(text: str) -> int:
@@ -540,7 +543,8 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"{item!r}: expected KEY=VALUE, e.g. duration=20.0 or driver.visibility=[150,150]")
+            raise ValueError(f"{item!r}: expected KEY=VALUE, e.g. duration=20.0 or "
+                             "driver.visibility=[150.0,150.0]")
         try:
             parsed = tomllib.loads(f"v = {value.strip()}")["v"]
         except tomllib.TOMLDecodeError:
@@ -573,8 +577,8 @@ def _study_cli(args: argparse.Namespace) -> int:
     try:
         config = StudyConfig(use_case=args.use_case, drivers=args.population, n_drivers=args.drivers,
                              n_events=args.events, conditions=args.conditions, seed=args.seed,
-                             workers=args.workers, out=args.out or f"runs/{args.use_case}", scenario=args.scenario,
-                             overrides=overrides, action_mode=args.action_mode)
+                             workers=args.workers, out=args.out or f"runs/{args.use_case}",
+                             scenario=args.scenario, overrides=overrides, action_mode=args.action_mode)
     except StudyConfigError as exc:
         parser.error(f"argument {_FLAGS.get(exc.field, exc.field)}: {exc.detail}")
     n = len(make_jobs(config))
@@ -605,8 +609,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sharedenv study corrective|evasive``."""
     p = subparsers.add_parser(
         "study", help="run an in-silico study (drivers × events × conditions) and write its KPI report",
-        description="Run the paper's protocol in silico: a driver population × events × conditions with common "
-                    "random numbers; writes kpis.json, events.csv, report.md, figures and timing.json.")
+        description="Run the paper's protocol in silico: a driver population × events × conditions with "
+                    "common random numbers; writes kpis.json, events.csv, report.md, figures and "
+                    "timing.json.")
     add_common_arguments(p)
     p.add_argument("--drivers", type=positive_int, default=None, metavar="N",
                    help="use the first N drivers of the population (default: all, 8)")
