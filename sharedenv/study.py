@@ -16,8 +16,8 @@ per job. A *backend* maps :func:`run_batch` over batches and yields results as t
 :func:`local_backend` (a ``spawn`` process pool; in-process for one worker) is the default; a Ray backend
 (issue 8) has the same signature. The main process writes each result atomically under ``out/episodes/``
 (``<condition>/<driver>_e<k>.npz`` episode log, then ``.json`` with the job fingerprint, the log digest and
-the KPIs); a rerun with the same configuration skips every episode whose stored files validate and
-recomputes the others, so an interrupted study resumes.
+the KPIs); a rerun with the same configuration and code (:func:`code_digest`) skips every episode whose
+stored files validate and recomputes the others, so an interrupted study resumes.
 
 Outputs in ``out``: ``kpis.json`` (:func:`sharedenv.report.build_kpis`; byte-identical for any worker count,
 batching and rerun: records are sorted and KPIs are recomputed from the stored logs), ``events.csv``,
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import hashlib
 import json
 import multiprocessing
@@ -57,8 +58,8 @@ from sharedenv.scenario import ScenarioConfig, load_scenario
 
 __all__ = [
     "ENV_IDS", "PAPER_CONDITIONS", "StudyConfigError", "StudyConfig", "Job", "Batch", "EpisodeResult",
-    "StudyResult", "Backend", "arbitration_for", "event_seed", "make_jobs", "run_episode", "run_batch",
-    "local_backend", "run_study", "kpi_table", "add_parser",
+    "StudyResult", "Backend", "arbitration_for", "code_digest", "event_seed", "make_jobs", "run_episode",
+    "run_batch", "local_backend", "run_study", "kpi_table", "add_parser",
 ]
 
 ENV_IDS: dict[str, str] = {"corrective": "sharedenv/Corrective-v0", "evasive": "sharedenv/Evasive-v0"}
@@ -250,13 +251,25 @@ def make_jobs(config: StudyConfig) -> list[Job]:
     return jobs
 
 
-def _fingerprint(job: Job, use_case: str, scenario: ScenarioConfig, action_mode: str) -> str:
+@functools.cache
+def code_digest() -> str:
+    """SHA-256 of the package's Python sources (read once per process, like the imported code): a stored
+    episode from other code is never reused."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _fingerprint(job: Job, use_case: str, scenario: ScenarioConfig, action_mode: str, code: str) -> str:
     """Hash of everything that determines an episode (a stored episode is reused only if it matches)."""
     from sharedenv.env import ENV_VERSION
 
-    ident = {"format": _FORMAT, "env": ENV_VERSION, "use_case": use_case, "action_mode": action_mode,
-             "scenario": dataclasses.asdict(scenario), "arbitration": job.arbitration,
-             "driver": dataclasses.asdict(job.driver), "seed": job.seed}
+    ident = {"format": _FORMAT, "env": ENV_VERSION, "code": code, "use_case": use_case,
+             "action_mode": action_mode, "scenario": dataclasses.asdict(scenario),
+             "arbitration": job.arbitration, "driver": dataclasses.asdict(job.driver), "seed": job.seed}
     return hashlib.sha256(_canonical(ident).encode()).hexdigest()
 
 
@@ -445,7 +458,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     root = out / "episodes"
     scenario = config.scenario_config()
     jobs = make_jobs(config)
-    prints = {j: _fingerprint(j, config.use_case, scenario, config.action_mode) for j in jobs}
+    code = code_digest()
+    prints = {j: _fingerprint(j, config.use_case, scenario, config.action_mode, code) for j in jobs}
     kpis_of: dict[Job, EpisodeKpis] = {}
     wall: dict[Job, float] = {}
     solve_ms: list[np.ndarray] = []
