@@ -46,7 +46,7 @@ def test_sampled_parameters_stay_in_their_documented_ranges(seed):
     for d in sample_population(10, seed):
         assert 0.6 <= d.reaction_time <= 2.0
         assert 3.0 <= d.lane_change_duration <= 6.0
-        assert 2.0 <= d.gap_acceptance <= 5.0
+        assert 1.0 <= d.gap_acceptance <= 3.0
         assert 0.0 <= d.compliance <= 1.0
         assert 5.0 <= d.arm.K_arm <= 15.0 and 0.5 <= d.arm.B_arm <= 2.0
         assert 0.1 <= d.visual_delay <= 0.2

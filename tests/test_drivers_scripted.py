@@ -216,7 +216,7 @@ def test_overtakes_a_slow_truck_when_the_oncoming_lane_is_clear():
 
 
 def test_no_overtake_when_fog_hides_too_much():
-    # visibility / (v + desired_speed) = 60 / 47 s < gap_acceptance = 3 s
+    # visibility / (v + desired_speed) = 60 / 47 s < gap_acceptance = 1.6 s
     d = ScriptedDriver()
     eys = drive(d, LanePlant(v=22.0, visibility=60.0), 200, _overtake_traffic(None, 60.0))
     assert d.events == [] and np.abs(eys).max() < 0.05

@@ -7,7 +7,7 @@ Distributions (one draw per driver, in this order, from ``numpy.random.default_r
 - k_far, k_near, k_int: Salvucci & Gray (2004) values × a lognormal factor each (σ_ln 0.15, clipped
   [0.7, 1.3]); a per-driver factor as in their code, the spread is an assumption.
 - lane_change_duration [s]: normal, mean 4.6, sd 0.8, clipped [3, 6] (Toledo & Zohar 2007).
-- gap_acceptance [s]: lognormal, median 3.0, σ_ln 0.25, clipped [2, 5] (assumption: fog bounds the
+- gap_acceptance [s]: lognormal, median 1.6, σ_ln 0.25, clipped [1, 3] (assumption: fog bounds the
   apparent gap).
 - safety_margin [s]: uniform [0.5, 1.5] (assumption).
 - compliance [-]: Beta(2, 2) (assumption: most drivers between yielding and resisting).
@@ -72,7 +72,7 @@ def sample_population(n: int, seed: int, base: DriverParams | None = None) -> li
             visual_delay=rng.uniform(0.1, 0.2),
             k_far=base.k_far * gain[0], k_near=base.k_near * gain[1], k_int=base.k_int * gain[2],
             lane_change_duration=float(np.clip(rng.normal(4.6, 0.8), 3.0, 6.0)),
-            gap_acceptance=_lognormal(rng, 3.0, 0.25, 2.0, 5.0),
+            gap_acceptance=_lognormal(rng, 1.6, 0.25, 1.0, 3.0),
             safety_margin=rng.uniform(0.5, 1.5),
             compliance=rng.beta(2.0, 2.0),
         )

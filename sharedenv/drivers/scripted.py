@@ -130,11 +130,12 @@ class DriverParams:
     study can set it to the scenario's overtake cue)."""
     overtake_distance: float = 60.0
     """Largest distance to the lead vehicle at which the driver starts an overtake [m]."""
-    gap_acceptance: float = 3.0
+    gap_acceptance: float = 1.6
     """Smallest apparent time gap to oncoming traffic accepted to start an overtake [s] (distance to the
     nearest visible oncoming vehicle, or the visibility, over the closing speed). Assumption: clear-weather
-    passing gaps are several times larger; in fog the apparent gap is bounded by visibility / (2·v) and the
-    paper's drivers did start overtakes, so the population samples 2-5 s."""
+    passing gaps are several times larger; in fog the apparent gap is bounded by visibility / (2·v) (80-200 m
+    of visibility at 20-25 m/s: 1.8-4.4 s) and the paper's drivers, asked to overtake, did start overtakes in
+    fog, so the population samples 1-3 s (most drivers attempt, some refuse in the densest fog)."""
     safety_margin: float = 1.0
     """Abort when the time to meet an oncoming vehicle is below the time to complete the overtake + this
     [s]."""
