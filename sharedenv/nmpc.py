@@ -31,17 +31,20 @@ current torque (e.g. 12 → 3 N·m) the bound follows λ from above at exactly t
 feasible and the commanded torque honours the rate bound while it moves to |T| ≤ λ as fast as allowed; once
 |T| ≤ λ the bound is λ. (The execution level additionally saturates its reference at ±λ.)
 
-Solver "rti": one Gauss-Newton SQP iteration per solve (real-time iteration) in single-shooting form, i.e.
-exact condensing of the multiple-shooting QP with zero gaps: the states are eliminated, the dense QP has the
-N rate moves and 2N slacks as variables, 5N general rows and 3N simple bounds. Warm start: the previous rate
-plan shifted by one stage (last move repeated). The QP build (rollout, sensitivities, condensing, bounds) is
-one CasADi MX Function; the dense QP is solved by DAQP. Backends: "compiled" (the QP build code-generated to
-C, compiled with gcc, cached in $SHAREDENV_CACHE or ~/.cache/sharedenv keyed by a hash of the generated
-source, called through ctypes with preallocated buffers; DAQP's C API from the casadi wheel through ctypes),
-"casadi" (the same MX Function evaluated by CasADi's virtual machine and CasADi's 'daqp' conic plugin; no
-compiler needed), "auto" (compiled if the cache holds it or gcc can build it, else "casadi"). Solver
-"converged": the same problem as an NLP in single shooting solved by IPOPT to convergence (verification),
-warm-started with the shifted plan.
+Solver "rti": one Gauss-Newton SQP iteration per solve (real-time iteration) in single-shooting form, i.e. exact
+condensing of the multiple-shooting QP with zero gaps: the states are eliminated, the dense QP has the N rate
+moves and 2N slacks as variables. It is passed to DAQP in least-distance form: with H_uu = RᵀR, z_u = R·Δu +
+R⁻ᵀg and z_s = √(2·l2)·s + l1/√(2·l2), the objective is ½|z|² and the rows are M = [R⁻¹ (rate bounds); G_e R⁻¹ ±
+slack (e_y, soft); G_r R⁻¹ ± slack (ψ̇, soft); G_T R⁻¹ (torque, hard)] (6N rows, 3N simple bounds). Warm start:
+the previous rate plan shifted by one stage (last move repeated) and DAQP's previous working set unshifted (cold
+retries on failure). Backends: "compiled" — the QP build is CasADi-generated C of the model linearisation plus a
+hand-written dense kernel (sharedenv/_nmpc_codegen.py), compiled with gcc, cached in $SHAREDENV_CACHE or
+~/.cache/sharedenv keyed by a hash of the C sources, called through ctypes on preallocated buffers; "casadi" —
+the same QP build as one CasADi MX Function evaluated by CasADi's virtual machine (no compiler needed; also the
+reference the tests compare the kernel with); "auto" — compiled if the cache holds it or gcc can build it, else
+"casadi". Both call DAQP's C API (libdaqp.so of the casadi wheel) through ctypes. Solver "converged": the same
+problem as a multiple-shooting NLP solved by IPOPT to tol 1e-10 (verification), warm-started with the shifted
+plan.
 
 Fallback (never raises for numeric trouble): on a non-finite input, an inconsistent corridor
 (ey_lower > ey_upper), a QP/NLP failure status or a non-finite / out-of-bound answer, the solve returns the
@@ -507,14 +510,10 @@ class SharedSteeringNMPC:
                 self.backend = "compiled"
                 self._cfun = _CKernel(lib, L)
                 self._out = self._cfun.out
-                self._daqp = _DaqpC(L, self._out, config.qp_primal_tol)
             else:
                 self._fun = _build_qp_function(config, vehicle, steering)
                 self._out = np.zeros(L.nout)
-                self._conic = ca.conic("nmpc_qp", "daqp", {"h": ca.Sparsity.diag(L.nv),
-                                                           "a": ca.Sparsity.dense(L.mA, L.nv)},
-                                       {"error_on_fail": False, "daqp": {"primal_tol": config.qp_primal_tol}})
-                self._eye = ca.DM.eye(L.nv)
+            self._daqp = _DaqpC(L, self._out, config.qp_primal_tol)
             out = self._out
             self._M = out[L.o_M].reshape(L.mA, L.nv)
             self._Rinv = out[L.o_Rinv].reshape(config.N, config.N)
@@ -579,7 +578,7 @@ class SharedSteeringNMPC:
         self._last_torque = 0.0
         if self.solver == "converged":
             self._w0[:] = 0.0
-        elif self.backend == "compiled":
+        else:
             self._daqp.cold_set()
 
     def _vector(self, value: np.ndarray | None, default: np.ndarray, name: str) -> np.ndarray:
@@ -656,17 +655,12 @@ class SharedSteeringNMPC:
             self._cfun.inp[:] = self._p
             if self._cfun() != 0:
                 return None
-            flag, self.last_qp_iterations = self._daqp()
-            if flag not in (1, 2):
-                return None
-            z = self._daqp.x
         else:
             self._out[:] = self._fun(self._p).full().ravel()
-            sol = self._conic(h=self._eye, a=self._M, lbx=self._bl[:self._L.nv],
-                              ubx=self._bu[:self._L.nv], lba=self._bl[self._L.nv:], uba=self._bu[self._L.nv:])
-            if not self._conic.stats().get("success", False):
-                return None
-            z = sol["x"].full().ravel()
+        flag, self.last_qp_iterations = self._daqp()
+        if flag not in (1, 2):
+            return None
+        z = self._daqp.x
         du = self._Rinv @ z[:N] - self._c
         u_new = self._ubar + du
         if not self._checked(u_new, float(xa[IT]), lam):

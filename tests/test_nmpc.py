@@ -252,8 +252,6 @@ def test_inconsistent_corridor_is_flagged(rti):
 
 
 def test_repeated_qp_failure_ramps_torque_to_zero(rti):
-    if rti.backend != "compiled":
-        pytest.skip("fault injection uses the DAQP C settings")
     cfg = rti.config
     rti.reset()
     x0 = np.zeros(NX)
