@@ -322,3 +322,15 @@ def test_play_command_runs_the_env_headless_and_saves_a_loadable_session(tmp_pat
     assert log.episode is not None and len(log.episode) == 6
     assert np.array_equal(log.episode["action"], np.array(log.action))
     assert "session KPIs (6 steps)" in capsys.readouterr().out
+
+
+def test_play_command_reports_bad_arguments_with_exit_code_2(capsys):
+    pytest.importorskip("sharedenv.env")
+    from sharedenv.cli import main
+
+    assert main(["play", "evasive", "--arbitration", "no-such-arbitration", "--max-steps", "1"]) == 2
+    assert "no-such-arbitration" in capsys.readouterr().err
+    pygame.joystick.init()
+    if pygame.joystick.get_count() == 0:
+        assert main(["play", "evasive", "--device", "joystick", "--max-steps", "1"]) == 2
+        assert "no joystick" in capsys.readouterr().err

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -432,28 +433,36 @@ def _play(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
     import sharedenv  # noqa: F401  (registers the envs)
+    from sharedenv.config import ConfigError as _ConfigError
 
     env_id = {"corrective": "sharedenv/Corrective-v0", "evasive": "sharedenv/Evasive-v0"}[args.use_case]
-    kwargs: dict[str, Any] = {"action_mode": args.action_mode, "render_mode": "human"}
-    if args.arbitration:
-        kwargs["arbitration"] = args.arbitration
-    if args.scenario:
-        kwargs["scenario"] = args.scenario
-    env = gym.make(env_id, **kwargs)
     pg = _pygame()
     pg.display.init()  # no pg.init(): the audio subsystem is not needed (and fails on machines without sound)
-    pg.joystick.init()
     driver: BaseDriver
-    if args.device == "keyboard":
-        driver = KeyboardDriver(action_mode=args.action_mode, use_key_state=True)
-    else:
-        mapping = JoystickMapping(axis=args.axis, deadzone=args.deadzone, gain=args.gain, invert=args.invert)
-        driver = JoystickDriver(mapping=mapping, action_mode=args.action_mode)
+    try:
+        if args.device == "keyboard":
+            driver = KeyboardDriver(action_mode=args.action_mode, use_key_state=True)
+        else:
+            mapping = JoystickMapping(axis=args.axis, deadzone=args.deadzone, gain=args.gain, invert=args.invert)
+            driver = JoystickDriver(mapping=mapping, action_mode=args.action_mode)
+        kwargs: dict[str, Any] = {"action_mode": args.action_mode, "render_mode": "human"}
+        if args.arbitration:
+            kwargs["arbitration"] = args.arbitration
+        if args.scenario:
+            kwargs["scenario"] = args.scenario
+        env = gym.make(env_id, **kwargs)
+    except (RuntimeError, ValueError, _ConfigError) as exc:
+        print(f"sharedenv play: {exc}", file=sys.stderr)
+        return 2
     print(f"{env_id}: {args.device}; arrows / stick steer, P pauses, ESC quits")
     log = SessionLog({"env_id": env_id, "device": args.device, "action_mode": args.action_mode,
                       "arbitration": args.arbitration, "scenario": args.scenario})
     try:
         run_session(env, driver, RealTimePacer(0.05), max_steps=args.max_steps, seed=args.seed, log=log)
+    except KeyboardInterrupt:  # keep what was driven
+        episode = getattr(env.unwrapped, "episode_log", None)
+        log.episode = episode if isinstance(episode, EpisodeLog) else None
+        print("interrupted")
     finally:
         env.close()
     if args.out:
