@@ -122,3 +122,20 @@ def test_every_default_driver_keeps_its_lane_on_the_curved_road():
     for params in load_population("default"):
         run, _, _ = episode(CORRECTIVE, scenario, ScriptedDriver(params, overtake=False))
         assert len(run["e_y"]) == 800 and np.abs(run["e_y"]).max() < 0.4, params.name
+
+
+def test_driver_and_env_together_are_deterministic():
+    def digest():
+        env = gym.make(CORRECTIVE, arbitration="fuzzy", action_mode="angle",
+                       scenario={"duration": 12.0, "driver": {"overtake_time": [3.0, 3.0]}})
+        obs, _ = env.reset(seed=5)
+        driver = ScriptedDriver(DriverParams(noise_std=0.01))
+        driver.reset(5)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(driver.predict(obs)[0])
+            done = terminated or truncated
+        env.close()
+        return env.unwrapped.episode_log.digest(), list(driver.events)
+
+    assert digest() == digest()

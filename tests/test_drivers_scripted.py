@@ -280,3 +280,19 @@ def test_torque_mode_is_the_arm_pd_on_the_intended_angle():
 def test_params_replace_is_validated():
     with pytest.raises(ConfigError, match="yield_time"):
         dataclasses.replace(DriverParams(), yield_time=0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["angle", "torque"]))
+def test_actions_stay_finite_and_in_range_for_any_observation_in_the_space(seed, mode):
+    from sharedenv.observation import observation_bounds
+
+    low, high = observation_bounds()
+    rng = np.random.default_rng(seed)
+    d = ScriptedDriver(DriverParams(noise_std=0.01), action_mode=mode)
+    d.reset(seed)
+    for _ in range(30):
+        obs = rng.uniform(low, high).astype(np.float32)
+        obs[10::6] = rng.integers(0, 2, 3)  # present flags are 0 / 1
+        a, _ = d.predict(obs)
+        assert a.shape == (1,) and np.isfinite(a).all() and -1.0 <= a[0] <= 1.0
