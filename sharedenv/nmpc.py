@@ -569,6 +569,16 @@ class SharedSteeringNMPC:
         self._ubw = np.r_[np.full(N, cfg.torque_rate_max), np.full(2 * N + N * NX, np.inf)]
         self._w0 = np.zeros(L.nv + N * NX)
 
+    # ------------------------------------------------------------------ pickling
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickle as the constructor arguments plus the warm start (ctypes handles are rebuilt on load)."""
+        warm = {"_ubar": self._ubar.copy(), "_consecutive": self._consecutive, "failures": self.failures,
+                "_last_pred": self._last_pred, "_last_torque": self._last_torque,
+                "_sense": self._daqp.sense.copy() if self.solver == "rti" else None,
+                "_w0": self._w0.copy() if self.solver == "converged" else None}
+        backend = self.backend if self.solver == "rti" else "auto"
+        return (_restore, (self.config, self.vehicle, self.steering, self.solver, backend, warm))
+
     # ------------------------------------------------------------------ API
     def reset(self) -> None:
         """Forget the warm start and the failure streak (``failures`` is kept; it counts the whole life)."""
@@ -606,13 +616,13 @@ class SharedSteeringNMPC:
         eyu = self._vector(ey_upper, self._eyu_default, "ey_upper")
         eyl = self._vector(ey_lower, self._eyl_default, "ey_lower")
         rho = self._vector(curvature, self._rho_default, "curvature")
+        lam = min(float(authority), self.config.authority_max)      # λ above authority_max is clipped
         p[L.p_x0] = xa
         p[L.p_u] = self._ubar
-        p[L.p_lam] = authority
+        p[L.p_lam] = lam
         p[L.p_rho] = rho
         p[L.p_eyu] = eyu
         p[L.p_eyl] = eyl
-        lam = float(authority)
         if not (np.isfinite(p).all() and 0.0 <= lam and (eyl <= eyu).all()):
             return self._fallback(xa, lam, t0)
         if self.solver == "rti":
@@ -717,6 +727,20 @@ class SharedSteeringNMPC:
         self._last_pred = pred
         self._last_torque = torque
         return NmpcSolution(torque, T0, rate, pred, status, 0, (time.perf_counter() - t0) * 1e3, False)
+
+
+def _restore(config: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams, solver: str, backend: str,
+             warm: dict[str, Any]) -> SharedSteeringNMPC:
+    """Unpickle a :class:`SharedSteeringNMPC` (see ``__reduce__``)."""
+    obj = SharedSteeringNMPC(config, vehicle, steering, solver=solver, backend=backend)
+    sense, w0 = warm.pop("_sense"), warm.pop("_w0")
+    for name, value in warm.items():
+        setattr(obj, name, value)
+    if sense is not None:
+        obj._daqp.sense[:] = sense
+    if w0 is not None:
+        obj._w0[:] = w0
+    return obj
 
 
 # ----------------------------------------------------------------------------------------------- test plant

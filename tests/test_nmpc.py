@@ -317,6 +317,39 @@ def test_cache_hit_and_missing_cache(rti, tmp_path, monkeypatch):
     assert SharedSteeringNMPC(rti.config, backend="auto").backend == "casadi"
 
 
+def test_zero_authority_releases_the_wheel(rti):
+    """λ = 0 (manual): the torque bound max(0, |T0| − k·Ṫmax·Ts) ramps the torque to 0 at the rate limit."""
+    cfg = rti.config
+    rti.reset()
+    x0 = np.zeros(NX)
+    x0[IVX] = 25.0
+    x0[[IY, IEY]] = -0.5
+    T, torques = 7.0, []
+    for _ in range(4):
+        x0[IT] = T
+        sol = rti.solve(x0, 0.0)
+        assert sol.ok
+        T = sol.torque
+        torques.append(T)
+    np.testing.assert_allclose(torques, [2.0, 0.0, 0.0, 0.0], atol=1e-6)
+    assert cfg.torque_rate_max * cfg.Ts == pytest.approx(5.0)
+
+
+def test_pickle_round_trip_keeps_the_warm_start(rti):
+    import pickle
+
+    rti.reset()
+    x0 = np.zeros(NX)
+    x0[IVX] = 25.0
+    x0[[IY, IEY]] = 0.8
+    first = rti.solve(x0, 8.0)
+    clone = pickle.loads(pickle.dumps(rti))
+    x0[IT] = first.torque
+    a, b = rti.solve(x0, 8.0), clone.solve(x0, 8.0)
+    assert clone.backend == rti.backend
+    assert a.torque == b.torque and np.array_equal(a.predicted, b.predicted)
+
+
 def test_wrong_shapes_and_names_raise(rti):
     with pytest.raises(ValueError):
         SharedSteeringNMPC(CORRECTIVE_NMPC, solver="sqp")
