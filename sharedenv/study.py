@@ -111,8 +111,9 @@ class StudyConfig:
     use_case: str = "corrective"
     """"corrective" (Table 3) or "evasive" (Table 4)."""
     drivers: str = "default"
-    """Driver population: a shipped name (agents/populations/NAME.toml) or a TOML path. ("surrogate:<name>"
-    is reserved for RL surrogates, not available yet.)"""
+    """Driver population: a shipped name (agents/populations/NAME.toml) or a TOML path; or a folder of
+    recorded sessions ``<driver>/*.episode.npz`` (scored, not simulated). ("surrogate:<name>" is reserved for
+    RL surrogates, not available yet.)"""
     n_drivers: int | None = None
     """Use the first n drivers of the population (None: all) [-]."""
     n_events: int = 2
@@ -169,10 +170,26 @@ class StudyConfig:
         if sc.use_case != self.use_case:
             raise StudyConfigError("scenario", f"{sc.name!r} is a {sc.use_case!r} scenario; the study is "
                                    f"{self.use_case!r}")
-        population = self.population()
-        if self.n_drivers is not None and self.n_drivers > len(population):
-            raise StudyConfigError("n_drivers", f"{self.n_drivers}; the population {self.drivers!r} has "
-                                   f"{len(population)} drivers (allowed 1..{len(population)})")
+        available = len(self.recorded_sessions()) if self.recorded else len(self.population())
+        if self.n_drivers is not None and self.n_drivers > available:
+            raise StudyConfigError("n_drivers", f"{self.n_drivers}; {self.drivers!r} has {available} drivers "
+                                   f"(allowed 1..{available})")
+
+    @property
+    def recorded(self) -> bool:
+        """True when ``drivers`` is a folder of recorded sessions (scored, not simulated)."""
+        return Path(self.drivers).is_dir()
+
+    def recorded_sessions(self) -> dict[str, list[Path]]:
+        """Recorded episode logs per driver: ``DRIVERS/<driver>/*.episode.npz`` (the episode logs that
+        ``sharedenv play --out`` writes next to its session files), drivers and files sorted by name."""
+        root = Path(self.drivers)
+        found = {d.name: sorted(d.glob("*.episode.npz")) for d in sorted(root.iterdir()) if d.is_dir()}
+        found = {k: v for k, v in found.items() if v}
+        if not found:
+            raise StudyConfigError("drivers", f"{root}: a recorded-sessions folder needs "
+                                   "<driver>/<name>.episode.npz files; found none")
+        return found
 
     def scenario_config(self) -> ScenarioConfig:
         """The validated scenario with the overrides applied."""
@@ -189,7 +206,9 @@ class StudyConfig:
             raise StudyConfigError("drivers", str(exc)) from None
 
     def selected_drivers(self) -> list[DriverParams]:
-        """The drivers of this study (the first ``n_drivers``)."""
+        """The simulated drivers of this study (the first ``n_drivers``; none for recorded sessions)."""
+        if self.recorded:
+            return []
         pop = self.population()
         return pop[: self.n_drivers] if self.n_drivers is not None else pop
 
@@ -453,6 +472,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
         backend: how batches are executed (default :func:`local_backend`).
         batch_size: jobs per batch (1 for the local pool; larger amortises a remote backend's overhead).
     """
+    if config.recorded:
+        return _score_recorded(config)
     t_start = time.perf_counter()
     out = Path(config.out)
     root = out / "episodes"
@@ -511,6 +532,51 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     paths["timing"] = out / "timing.json"
     _write_atomic(paths["timing"], json.dumps(timing, sort_keys=True, indent=2) + "\n")
     return StudyResult(config, records, kpis, paths, len(todo), resumed, timing)
+
+
+def _score_recorded(config: StudyConfig) -> StudyResult:
+    """A study of recorded sessions: every log of the selected drivers whose condition is in the study.
+
+    A log's condition is ``meta["condition"]`` if present, else the study condition whose arbitration is
+    ``meta["arbitration"]``; its seed is ``meta["seed"]`` (or its file index). ``n_events`` does not apply.
+    """
+    t_start = time.perf_counter()
+    sessions = config.recorded_sessions()
+    drivers = sorted(sessions)[: config.n_drivers] if config.n_drivers is not None else sorted(sessions)
+    by_arbitration = {arbitration_for(c, config.use_case): c for c in config.conditions}
+    records: dict[str, list[EpisodeRecord]] = {c: [] for c in config.conditions}
+    first: dict[str, tuple[EpisodeKpis, Path]] = {}
+    for name in drivers:
+        for i, path in enumerate(sessions[name]):
+            log = EpisodeLog.load(path)
+            if log.meta.get("use_case", config.use_case) != config.use_case:
+                continue
+            cond = log.meta.get("condition") or by_arbitration.get(str(log.meta.get("arbitration")))
+            if cond not in records:
+                continue
+            seed = log.meta.get("seed")
+            kpis = episode_kpis(log, config.use_case)
+            records[cond].append(EpisodeRecord(name, int(seed) if seed is not None else i, kpis))
+            if cond not in first or (kpis.events and not first[cond][0].events):
+                first[cond] = (kpis, path)
+    empty = [c for c, r in records.items() if not r]
+    if empty:
+        raise StudyConfigError("conditions", f"no recorded session of condition(s) {empty} in "
+                               f"{config.drivers}")
+    cond = "shared" if "shared" in records else config.conditions[0]
+    out = Path(config.out)
+    paths = write_report(records, config.use_case, out, trace=EpisodeLog.load(first[cond][1]))
+    kpis_doc = json.loads(paths["kpis"].read_text(encoding="utf-8"))
+    paths["study"], paths["timing"] = out / "study.json", out / "timing.json"
+    _write_atomic(paths["study"], json.dumps({"config": config.as_dict(), "recorded": True,
+                                              "episodes": sum(map(len, records.values()))},
+                                             sort_keys=True, indent=2) + "\n")
+    timing = {"note": "wall-clock numbers of this machine and run: not reproducible (kept out of kpis.json)",
+              "run_time_s": time.perf_counter() - t_start, "recorded": True,
+              "trace": {"condition": cond, "file": str(first[cond][1])}}
+    _write_atomic(paths["timing"], json.dumps(timing, sort_keys=True, indent=2) + "\n")
+    return StudyResult(config, {c: sorted(r, key=lambda x: (x.driver, x.seed)) for c, r in records.items()},
+                       kpis_doc, paths, 0, sum(map(len, records.values())), timing)
 
 
 # ------------------------------------------------------------------------------------------------ CLI
@@ -595,12 +661,17 @@ def _study_cli(args: argparse.Namespace) -> int:
                              scenario=args.scenario, overrides=overrides, action_mode=args.action_mode)
     except StudyConfigError as exc:
         parser.error(f"argument {_FLAGS.get(exc.field, exc.field)}: {exc.detail}")
-    n = len(make_jobs(config))
-    print(f"{config.use_case} study: {len(config.selected_drivers())} drivers × {config.n_events} events × "
-          f"{len(config.conditions)} conditions = {n} episodes, {config.workers} workers -> {config.out}",
-          file=sys.stderr)
+    if config.recorded:
+        print(f"{config.use_case} study of the recorded sessions in {config.drivers} -> {config.out}",
+              file=sys.stderr)
+    else:
+        print(f"{config.use_case} study: {len(config.selected_drivers())} drivers × {config.n_events} "
+              f"events × {len(config.conditions)} conditions = {len(make_jobs(config))} episodes, "
+              f"{config.workers} workers -> {config.out}", file=sys.stderr)
     try:
         result = run_study(config, progress=not args.no_progress)
+    except StudyConfigError as exc:
+        parser.error(f"argument {_FLAGS.get(exc.field, exc.field)}: {exc.detail}")
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are kept in {config.out}/episodes; rerun the same command to "
               "resume", file=sys.stderr)

@@ -237,3 +237,23 @@ def test_cli_unknown_use_case_exits_2(capsys):
         main(["study", "parking"])
     assert exc.value.code == 2
     assert "use_case" in capsys.readouterr().err
+
+
+def test_recorded_sessions_are_scored_like_the_simulated_study(study, tmp_path, capsys):
+    out, _, _ = study
+    sessions = tmp_path / "sessions"
+    for npz in sorted((out / "episodes").glob("*/*.npz")):  # the study's logs, laid out as recorded sessions
+        driver = npz.stem.split("_")[0]
+        (sessions / driver).mkdir(parents=True, exist_ok=True)
+        shutil.copy(npz, sessions / driver / f"{npz.parent.name}_{npz.stem}.episode.npz")
+    result = run_study(small(tmp_path / "scored", drivers=str(sessions)), progress=False)
+    assert result.episodes_run == 0 and result.episodes_resumed == 4
+    assert (tmp_path / "scored" / "kpis.json").read_bytes() == (out / "kpis.json").read_bytes()
+    assert (tmp_path / "scored" / "trace.png").is_file()
+    with pytest.raises(StudyConfigError, match="episode.npz"):
+        small(tmp_path / "x", drivers=str(tmp_path / "scored"))  # a folder without sessions
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:  # no session of that condition
+        main(["study", "evasive", "--population", str(sessions), "--conditions", "baseline,fixed:4",
+              "--out", str(tmp_path / "y"), "--no-progress"])
+    assert exc.value.code == 2 and "argument --conditions" in capsys.readouterr().err
