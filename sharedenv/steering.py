@@ -238,15 +238,17 @@ def _rk4_step(x, h, t_motor, mode, drv, ax, hold, b_lam, p, tyre):  # type: igno
 def _build_kernels(source_key: str) -> tuple[Callable[..., Any], ...]:
     """The cached entry points. Their only closure variable is ``source_key`` (a hash of vehicle.py): numba
     puts closure contents into its cache key, so an edited vehicle model recompiles instead of loading a
-    stale kernel (numba does not track changes in called functions of other files)."""
+    stale kernel (numba does not track changes in called functions of other files).
+    ``error_model="numpy"`` drops the per-division zero checks (−15 % time); no divisor can be zero here
+    (v_x is guarded by vx_min, the parameters are validated positive)."""
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def vehicle_terms(psi, vx, vy, r, delta, ax, p, tyre):  # type: ignore[no-untyped-def]
         if len(source_key) == 0:  # never true: it makes source_key part of the cache key
             delta = math.nan
         return _vehicle_terms(psi, vx, vy, r, delta, ax, p, tyre)
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def advance(s, p, tyre, ref0, ref1, authority, drv, mode, ax):  # type: ignore[no-untyped-def]
         """All substeps of one control period (see the module docstring); mutates ``s``."""
         if len(source_key) == 0:  # never true: it makes source_key part of the cache key
@@ -254,23 +256,24 @@ def _build_kernels(source_key: str) -> tuple[Callable[..., Any], ...]:
         n = int(p[_P_N])
         h = p[_P_H]
         gear_kt = p[_P_GEAR] * p[_P_KT]
-        i_max, u_max, res = p[_P_IMAX], p[_P_UMAX], p[_P_R]
+        i_max, u_max, inv_res = p[_P_IMAX], p[_P_UMAX], 1.0 / p[_P_R]
         lam = max(authority, 0.0)
         t_lim = min(lam, gear_kt * i_max)
         b_lam = p[_P_B] * math.sqrt((lam + 1.0) / 2.0)
-        tau_e = p[_P_L] / res
+        tau_e = p[_P_L] * inv_res
         decay = math.exp(-h / tau_e)
         mean_fac = tau_e / h * (1.0 - decay)   # mean of the exponential over the substep
         kp, ki, emf = p[_P_KP], p[_P_KI], p[_P_EMF]
         d_pole = (2.0 * p[_P_DTAU] - h) / (2.0 * p[_P_DTAU] + h)
         d_gain = 2.0 * p[_P_KD] / (2.0 * p[_P_DTAU] + h)
+        d_ref = (ref1 - ref0) / n
         x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7])
         cur, integ, dterm, e_prev, meas_prev = s[ICURRENT], s[IINTEGRAL], s[IDERIV], s[IERROR], s[IMEAS]
         sum_tm = 0.0
         sum_td = 0.0
         sum_ts = 0.0
         for step in range(n):
-            ref = min(max(ref0 + (ref1 - ref0) * (step + 1) / n, -t_lim), t_lim)
+            ref = min(max(ref0 + d_ref * (step + 1), -t_lim), t_lim)
             meas = gear_kt * cur
             e = ref - meas
             dterm = d_pole * dterm - d_gain * (meas - meas_prev)
@@ -283,7 +286,7 @@ def _build_kernels(source_key: str) -> tuple[Callable[..., Any], ...]:
                 integ = min(max(integ_new, -u_max), u_max)
             u = min(max(kp * e + integ + dterm + u_ff, -u_max), u_max)
             # L di/dt = u - R i - k_e gear ω, exact over h with u and ω held; k_e = k_t.
-            i_ss = (u - gear_kt * x[7]) / res
+            i_ss = (u - gear_kt * x[7]) * inv_res
             t_motor = gear_kt * min(max(i_ss + (cur - i_ss) * mean_fac, -i_max), i_max)
             cur = min(max(i_ss + (cur - i_ss) * decay, -i_max), i_max)
             x, td, ts = _rk4_step(x, h, t_motor, mode, drv, ax, False, b_lam, p, tyre)
@@ -297,7 +300,7 @@ def _build_kernels(source_key: str) -> tuple[Callable[..., Any], ...]:
         s[ICURRENT], s[IINTEGRAL], s[IDERIV], s[IERROR], s[IMEAS] = cur, integ, dterm, e_prev, meas_prev
         return sum_tm / n, sum_td / n, sum_ts / n
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def simulate(x0, delta, ax, h, steps, p, tyre):  # type: ignore[no-untyped-def]
         """Vehicle alone with the column held at θ = δ·k_r: trajectory (steps + 1, 6)."""
         if len(source_key) == 0:  # never true: it makes source_key part of the cache key
