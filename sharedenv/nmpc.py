@@ -363,9 +363,9 @@ def _compiled_library(cfg: NmpcConfig, vehicle: VehicleParams, steering: Steerin
             return target
         if not build or shutil.which("gcc") is None:
             return None
-        target.parent.mkdir(parents=True, exist_ok=True)
         tmp_so = target.parent / f".{target.name}.{os.getpid()}.tmp"
         try:
+            target.parent.mkdir(parents=True, exist_ok=True)
             subprocess.run(["gcc", *_CFLAGS, "-o", str(tmp_so), str(kernel_c), str(lin_c), "-lm"],
                            check=True, capture_output=True, timeout=600)
             os.replace(tmp_so, target)
