@@ -200,3 +200,17 @@ def test_finite_and_within_limits(ref0: float, ref1: float, lam: float, drv: flo
         assert np.all(np.isfinite(loop.state)) and math.isfinite(td) and math.isfinite(ts)
         assert abs(tm) <= limit + 1e-9 and abs(loop.torque_motor) <= limit + 1e-9
         assert abs(loop.torque_motor) <= lam * 1.05 + 0.05
+
+
+def test_numba_cache_key_tracks_vehicle_source() -> None:
+    # numba hashes closure contents into its cache key; the cached kernels close over a hash of vehicle.py,
+    # so an edited vehicle model cannot load a stale compiled loop.
+    import hashlib
+    import inspect
+
+    from sharedenv import steering, vehicle
+
+    key = hashlib.sha256(inspect.getsource(vehicle).encode()).hexdigest()
+    for kernel in (steering._advance_kernel, steering._simulate_kernel, steering._vehicle_terms_kernel):
+        cells = [c.cell_contents for c in kernel.py_func.__closure__]
+        assert cells == [key]
