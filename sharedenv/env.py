@@ -192,6 +192,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         n = self.nmpc_config.N
         self._stage_times = np.arange(n + 1) * self._dt
         self._renderer: Any = None
+        self._upper_cache: tuple[Any, float] = (None, 0.0)
         self.world: World | None = None
         self.episode_log = EpisodeLog()
         self._started = False
@@ -398,20 +399,24 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _log_row(self, a: float, reward: float, lam: float, decision: ArbitrationDecision, t_start: float,
                  t_end: float, status: int, solve_ms: float) -> None:
-        world = self.world
-        assert world is not None
+        w = self.world
+        assert w is not None
         st = self.plant.state
-        row = world.row()
-        row.update({
-            "t": self._t, "s": self._s, "e_y": self._e_y, "e_psi": self._e_psi, "v_x": float(st[IVX]),
-            "v_y": float(st[IVY]), "yaw_rate": float(st[IR]), "steering_angle": float(st[ITHETA]),
-            "steering_rate": float(st[IOMEGA]), "authority": lam, "torque_mpc": t_end,
-            "torque_mpc_rate": (t_end - t_start) / self._dt, "torque_motor": self._torque_motor,
-            "torque_driver": self._torque_driver, "mode": float(MODE_CODES[decision.mode]),
-            "ey_upper_min": float(np.min(decision.ey_upper)), "nmpc_status": float(status),
-            "nmpc_ms": solve_ms, "action": a, "reward": reward,
-        })
-        self.episode_log.append(row)
+        # in LOG_COLUMNS order (tests/test_env.py checks the columns against info and the world)
+        self.episode_log.append_values((
+            self._t, self._s, self._e_y, self._e_psi, float(st[IVX]), float(st[IVY]), float(st[IR]),
+            float(st[ITHETA]), float(st[IOMEGA]), lam, t_end, (t_end - t_start) / self._dt, self._torque_motor,
+            self._torque_driver, float(MODE_CODES[decision.mode]), self._upper_min(decision.ey_upper), float(status), solve_ms,
+            w.lead_gap, w.lead_speed, w.oncoming_gap, w.oncoming_closing_speed, w.oncoming_visible, w.ttc,
+            w.ttc_oncoming, w.dtc, w.dtc_oncoming, w.dtc_moto, w.dtc_lead, w.moto_e_y, float(w.crashed),
+            float(w.off_road), float(w.road_departure), a, reward,
+        ))
+
+    def _upper_min(self, upper: np.ndarray) -> float:
+        """min(upper), cached while the arbitration returns the same (shared, read-only) bound array."""
+        if upper is not self._upper_cache[0]:
+            self._upper_cache = (upper, float(upper.min()))
+        return self._upper_cache[1]
 
     def episode_summary(self) -> dict[str, Any]:
         """The episode's KPIs (sharedenv.kpi) plus ``r`` (return) and ``l`` (length), SB3-Monitor compatible."""

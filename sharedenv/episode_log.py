@@ -91,6 +91,13 @@ class EpisodeLog:
         self._rows.append(tuple(float(row[k]) for k in LOG_COLUMNS))
         self._arrays = None
 
+    def append_values(self, values: tuple[float, ...]) -> None:
+        """Append one step given as floats in LOG_COLUMNS order (the env's fast path; only the length is checked)."""
+        if len(values) != len(LOG_COLUMNS):
+            raise ValueError(f"EpisodeLog.append_values: {len(values)} values, expected {len(LOG_COLUMNS)}")
+        self._rows.append(values)
+        self._arrays = None
+
     # ---------------------------------------------------------------- reading
     def __len__(self) -> int:
         return len(self._rows) if self._arrays is None else len(next(iter(self._arrays.values())))

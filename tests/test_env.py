@@ -210,3 +210,25 @@ def test_render_rgb_array_not_blank() -> None:
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     assert frame.std() > 5.0 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 10
     env.close()
+
+
+def test_log_columns_match_world_and_plant() -> None:
+    """The env's fast log path writes LOG_COLUMNS in order: check every column against its source."""
+    env = gym.make("sharedenv/Evasive-v0").unwrapped
+    env.reset(seed=1)
+    for _ in range(120):
+        _, reward, term, trunc, info = env.step(np.array([0.05], dtype=np.float32))
+        if term or trunc:
+            break
+    log = env.episode_log
+    row = {k: log[k][-1] for k in LOG_COLUMNS}
+    for key, value in env.world.row().items():
+        assert row[key] == value or (math.isinf(value) and row[key] == value), key
+    st = env.plant.state
+    from sharedenv.steering import IOMEGA, IR, ITHETA, IVX, IVY
+    assert (row["v_x"], row["v_y"], row["yaw_rate"]) == (st[IVX], st[IVY], st[IR])
+    assert (row["steering_angle"], row["steering_rate"]) == (st[ITHETA], st[IOMEGA])
+    assert row["e_y"] == info["e_y"] and row["reward"] == reward and row["authority"] == info["authority"]
+    assert row["torque_motor"] == info["torque_motor"] and row["torque_driver"] == info["torque_driver"]
+    assert row["action"] == np.float32(0.05)
+    assert row["t"] == pytest.approx(len(log) * 0.05)
