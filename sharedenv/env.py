@@ -352,13 +352,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                 obs.extend(seen[k])
             else:
                 obs.extend((0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        low, high = self._obs_low, self._obs_high
-        for i, v in enumerate(obs):     # 28 floats: plain Python is faster than np.clip here
-            if v < low[i]:
-                obs[i] = low[i]
-            elif v > high[i]:
-                obs[i] = high[i]
-        return np.array(obs, dtype=np.float32)
+        # 28 floats: clamping in plain Python is faster than np.clip at this size
+        return np.array([lo if v < lo else (hi if v > hi else v)
+                         for v, lo, hi in zip(obs, self._obs_low, self._obs_high, strict=True)], dtype=np.float32)
 
     def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:
         world = self.world
