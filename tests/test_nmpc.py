@@ -178,6 +178,29 @@ def test_evasive_window_moves_right_and_back(rti_evasive, exec_plant):
     assert overshoot < 1.0
 
 
+def test_warm_started_qp_equals_cold_qp(rti_evasive, plant):
+    """Along the evasive loop (the active set changes as the window passes) the QP warm-started from the
+    previous working set has the cold-start solution and satisfies stationarity z + Mᵀλ = 0 (LDP form)."""
+    cfg, d, L = rti_evasive.config, rti_evasive._daqp, rti_evasive._L
+    window = evasive_window(cfg)
+    rti_evasive.reset()
+    plant.reset(0.0, 105 / 3.6)
+    T = 0.0
+    for i in range(90):
+        x0 = plant.local_state()
+        x0[IT] = T
+        sol = rti_evasive.solve(x0, 12.0, ey_upper=window(i * cfg.Ts))
+        assert sol.ok
+        z_warm, lam, sense = d.x.copy(), d.lam.copy(), d.sense.copy()
+        assert np.abs(z_warm + lam[:L.nv] + rti_evasive._M.T @ lam[L.nv:]).max() < 1e-8
+        d.cold_set()
+        assert d()[0] == 1
+        np.testing.assert_allclose(d.x, z_warm, atol=1e-9, rtol=0)
+        d.sense[:] = sense
+        plant.advance(sol.torque_start, sol.torque, 12.0)
+        T = sol.torque
+
+
 @settings(max_examples=25, deadline=None)
 @given(e_y=st.floats(0.1, 1.5), lam_lo=st.floats(1.0, 11.0), dlam=st.floats(0.5, 6.0),
        sign=st.sampled_from([-1.0, 1.0]))
