@@ -21,7 +21,7 @@ Corrective use case — *correction event* (Table 3, KPI 1.1)
     window runs from the first step of the excursion to ``k_r + return_window`` (3 s), cut before the next
     excursion and at the log end.
 
-    * return TTC: ``oncoming_gap[k_r] / oncoming_closing_speed[k_r]`` (inf if not closing) — the time left
+    * return TTC: ``max(oncoming_gap[k_r], 0) / oncoming_closing_speed[k_r]`` (inf if not closing) — the time left
       to the oncoming vehicle when the ego body cleared the oncoming lane. It is the log's TTC formula
       (gap / closing speed) without its lateral-overlap condition, which no longer holds once the ego is
       back in its lane. An event that never returned (a crash or road departure in the oncoming lane) has
@@ -361,8 +361,9 @@ def _corrective(log: EpisodeLog, config: KpiConfig) -> tuple[list[EventKpis], in
                 continue
             if not oncoming:
                 continue
-            ttc = float(gap[k_ret] / closing[k_ret]) if closing[k_ret] > 0.0 and np.isfinite(gap[k_ret]) \
-                else math.inf
+            # a negative gap means the bodies are already side by side at the return: TTC 0, not negative
+            ttc = float(max(gap[k_ret], 0.0) / closing[k_ret]) \
+                if closing[k_ret] > 0.0 and np.isfinite(gap[k_ret]) else math.inf
         out.append(_event(log, "corrective", config, len(out), a, end, k_ret, ttc, "dtc_oncoming"))
     return out, completed
 

@@ -302,3 +302,29 @@ def test_layer_two_works_without_gymnasium() -> None:
 def test_kpis_pickle_round_trip() -> None:  # results travel back from process-pool workers
     ep = episode_kpis(corrective_log([0.5, -0.3]), "corrective")
     assert pickle.loads(pickle.dumps(ep)) == ep
+
+
+def test_return_ttc_is_never_negative_when_side_by_side() -> None:
+    """Returning while the oncoming car is already alongside (negative bumper gap) is TTC 0, a near miss."""
+    from sharedenv.episode_log import LOG_COLUMNS, EpisodeLog
+    from sharedenv.kpi import episode_kpis
+
+    n = 200
+    cols = {k: np.zeros(n) for k in LOG_COLUMNS}
+    cols["t"] = np.arange(1, n + 1) * 0.05
+    e_y = np.zeros(n)
+    e_y[40:100] = 3.5          # out in the left lane, back at step 100
+    cols["e_y"] = e_y
+    for k in ("ttc", "ttc_oncoming", "dtc", "dtc_moto", "moto_e_y"):
+        cols[k] = np.full(n, np.inf)
+    cols["lead_gap"] = np.full(n, 20.0)
+    gap = np.linspace(150.0, -30.0, n)
+    cols["oncoming_gap"] = gap
+    cols["oncoming_closing_speed"] = np.full(n, 45.0)
+    cols["dtc_oncoming"] = np.maximum(gap, 0.5)
+    cols["dtc_lead"] = np.full(n, 20.0)
+    gap[100] = -1.0
+    log = EpisodeLog.from_columns(cols, {"use_case": "corrective"})
+    ev = episode_kpis(log).events
+    assert len(ev) == 1
+    assert ev[0].ttc == 0.0 and ev[0].near_miss
