@@ -29,7 +29,9 @@ X_r,0 = Y_r,0 = Ψ_r,0 = 0.
 Abrupt authority drops: the per-stage torque bound is T̄_k = max(λ, |T_0| − k·Ṫ_max·Ts). If λ falls below the
 current torque (e.g. 12 → 3 N·m) the bound follows λ from above at exactly the rate limit, so the QP stays
 feasible and the commanded torque honours the rate bound while it moves to |T| ≤ λ as fast as allowed; once
-|T| ≤ λ the bound is λ. (The execution level additionally saturates its reference at ±λ.)
+|T| ≤ λ the bound is λ. (The execution level additionally saturates its reference at ±λ.) λ above
+``authority_max`` is clipped; the rate cost uses max(λ, ``authority_min``), so λ = 0 ("manual") is valid and
+ramps the torque to 0 at the rate limit.
 
 Solver "rti": one Gauss-Newton SQP iteration per solve (real-time iteration) in single-shooting form, i.e. exact
 condensing of the multiple-shooting QP with zero gaps: the states are eliminated, the dense QP has the N rate
