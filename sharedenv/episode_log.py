@@ -124,7 +124,10 @@ class EpisodeLog:
         arrays = {}
         n = None
         for k in LOG_COLUMNS:
-            a = np.asarray(columns[k], dtype=np.float64)
+            raw = np.asarray(columns[k])
+            if raw.dtype.kind not in "biuf":
+                raise LogFormatError(f"{where}: column {k!r} must be numeric, got dtype {raw.dtype}")
+            a = raw.astype(np.float64)
             if a.ndim != 1:
                 raise LogFormatError(f"{where}: column {k!r} must be 1-D, got shape {a.shape}")
             if n is None:

@@ -114,6 +114,8 @@ def read_responses(path: str | Path) -> list[Response]:
         text = Path(path).read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise QuestionnaireError(f"{name}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise QuestionnaireError(f"{name}: not a UTF-8 text CSV (byte {exc.start}: {exc.reason})") from None
     reader = csv.DictReader(text.splitlines())
     header = [h.strip() for h in (reader.fieldnames or [])]
     reader.fieldnames = header

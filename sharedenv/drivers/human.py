@@ -24,6 +24,7 @@ import dataclasses
 import json
 import sys
 import time
+import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, Protocol
@@ -350,14 +351,28 @@ class SessionLog:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"]))
                 arrays = {k: data[k] for k in data.files if k != "meta"}
-        except (OSError, KeyError, ValueError) as exc:
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             problem = f"{type(exc).__name__}: {exc}"
             raise LogFormatError(f"{path}: not a readable session log ({problem})") from None
+        keys = meta.get("info_keys") if isinstance(meta, dict) else None
+        if not isinstance(keys, list):
+            raise LogFormatError(f"{path}: session log meta has no 'info_keys' list")
+        needed = ["t", "action", "obs", *(f"info_{k}" for k in keys)]
+        missing = [k for k in needed if k not in arrays]
+        if missing:
+            raise LogFormatError(f"{path}: session log is missing array(s) {missing}")
+        n = len(arrays["t"])
+        for k in needed:
+            a = arrays[k]
+            shape = (n, OBS_SIZE) if k == "obs" else (n,)
+            if a.shape != shape or a.dtype.kind not in "biuf":
+                raise LogFormatError(f"{path}: session log array {k!r} has shape {a.shape} and dtype {a.dtype}, "
+                                     f"expected a numeric array of shape {shape}")
         log = cls({k: v for k, v in meta.items() if k not in ("obs_names", "info_keys")})
         log.t = arrays["t"].tolist()
         log.action = arrays["action"].tolist()
         log.obs = list(arrays["obs"])
-        log.info = {k: arrays[f"info_{k}"].tolist() for k in meta["info_keys"]}
+        log.info = {k: arrays[f"info_{k}"].tolist() for k in keys}
         episode = cls.episode_path(path)
         if episode.is_file():
             log.episode = EpisodeLog.load(episode)
@@ -471,6 +486,19 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
+def _int_at_least(low: int) -> Callable[[str], int]:
+    """argparse type: an integer ≥ ``low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is not ≥ {low}")
+        return value
+    return parse
+
+
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sharedenv play corrective|evasive``."""
     p = subparsers.add_parser("play", help="drive a scenario yourself in real time (keyboard, gamepad)",
@@ -480,9 +508,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--arbitration", default=None, help="manual | baseline | fixed:4.0 | fuzzy | rules")
     p.add_argument("--action-mode", choices=("angle", "torque"), default="angle")
     p.add_argument("--scenario", default=None, help="scenario name or TOML path")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_int_at_least(0), default=0)
     p.add_argument("--out", default=None, help="session log file (.npz); the episode log goes next to it")
-    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--max-steps", type=_int_at_least(1), default=None)
     p.add_argument("--axis", type=int, default=0, help="joystick axis")
     p.add_argument("--deadzone", type=float, default=0.05)
     p.add_argument("--gain", type=float, default=1.0)
