@@ -9,39 +9,49 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 from collections.abc import Sequence
 
-# subcommand name -> module that implements it (imported lazily so `sharedenv --help` is fast)
-SUBCOMMANDS: dict[str, str] = {
-    "demo": "sharedenv.cli_demo",
-    "study": "sharedenv.study",
-    "trace": "sharedenv.trace",
-    "play": "sharedenv.drivers.human",
-    "train": "sharedenv.drivers.train",
-    "questionnaire": "sharedenv.questionnaire",
-    "bench": "sharedenv.cli_bench",
-    "sweep": "sharedenv.sweep",
+# subcommand name -> (module that implements it, one-line help). Only the chosen subcommand's module is imported,
+# so `sharedenv --help` stays fast.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "study": ("sharedenv.study", "run an in-silico study (drivers × events × conditions) and write its KPI report"),
+    "sweep": ("sharedenv.sweep", "run a grid of studies (arbitration variants × populations × scenarios)"),
+    "trace": ("sharedenv.trace", "run one episode and draw its time traces (Figs. 8/9)"),
+    "play": ("sharedenv.drivers.human", "drive a scenario yourself in real time (keyboard, gamepad, wheel)"),
+    "train": ("sharedenv.drivers.train", "train an RL surrogate driver (stable-baselines3 PPO/SAC)"),
+    "questionnaire": ("sharedenv.questionnaire", "score Van der Laan + ad-hoc questionnaires (CSV)"),
+    "bench": ("sharedenv.cli_bench", "quick speed check (steps/s, real-time factor)"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _available(module_name: str) -> bool:
+    try:
+        return importlib.util.find_spec(module_name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; the full sub-parser is built only for ``command`` (all of them when None)."""
     parser = argparse.ArgumentParser(prog="sharedenv", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for module_name in SUBCOMMANDS.values():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith("sharedenv"):
-                continue  # subcommand not shipped in this build
-            raise
-        module.add_parser(sub)
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        if not _available(module_name):
+            continue  # subcommand not shipped in this build
+        if command is None or name == command:
+            importlib.import_module(module_name).add_parser(sub)
+        else:
+            sub.add_parser(name, help=help_text)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), "")
+    parser = build_parser(command if command in SUBCOMMANDS else "")
     args = parser.parse_args(argv)
     return int(args.func(args) or 0)
 

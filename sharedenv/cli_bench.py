@@ -1,0 +1,85 @@
+"""``sharedenv bench``: a quick speed check of this installation (the detailed scripts live in benchmarks/).
+
+Prints, for both envs, steps per second and the real-time factor with ``arbitration="manual"`` (1 kHz loop, world,
+observation, log) and with the paper's arbitration (NMPC every step), plus the NMPC backend in use. Wall-clock
+figures: compare them as ratios within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from typing import Any
+
+ENV_IDS = {"corrective": ("sharedenv/Corrective-v0", "fuzzy"), "evasive": ("sharedenv/Evasive-v0", "rules")}
+
+
+def _rate(env: Any, steps: int, seed: int) -> float:
+    import numpy as np
+
+    action = np.zeros(1, dtype=np.float32)
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - t0)
+
+
+def run(steps: int = 1000, repeats: int = 3) -> dict[str, Any]:
+    """Measure steps/s (median of ``repeats`` interleaved runs) per env and arbitration."""
+    import gymnasium as gym
+
+    import sharedenv  # noqa: F401
+
+    envs = {}
+    for name, (env_id, paper) in ENV_IDS.items():
+        for arbitration in ("manual", paper):
+            envs[f"{name}/{arbitration}"] = gym.make(env_id, arbitration=arbitration)
+    for env in envs.values():
+        _rate(env, 40, 0)      # warm-up: numba, compiled NMPC
+    samples: dict[str, list[float]] = {k: [] for k in envs}
+    for rep in range(repeats):
+        for key, env in envs.items():
+            samples[key].append(_rate(env, steps, rep))
+    out: dict[str, Any] = {}
+    for key, rates in samples.items():
+        rate = statistics.median(rates)
+        out[key] = {"steps_per_s": round(rate, 1), "real_time_factor": round(rate * 0.05, 1)}
+    out["nmpc_backend"] = next(iter(envs.values())).unwrapped.nmpc.backend
+    return out
+
+
+def _bench(args: argparse.Namespace) -> int:
+    result = run(args.steps, args.repeats)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"NMPC backend: {result.pop('nmpc_backend')}")
+    print(f"{'env/arbitration':24s} {'steps/s':>10s} {'real-time x':>12s}")
+    for key, entry in result.items():
+        print(f"{key:24s} {entry['steps_per_s']:10.0f} {entry['real_time_factor']:12.1f}")
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser("bench", help="quick speed check (steps/s, real-time factor)",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=_positive_int, default=1000, help="steps per run (default 1000)")
+    parser.add_argument("--repeats", type=_positive_int, default=3, help="interleaved runs (default 3)")
+    parser.add_argument("--json", action="store_true", help="print JSON")
+    parser.set_defaults(func=_bench)
+    return parser
