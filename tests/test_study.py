@@ -25,6 +25,7 @@ from sharedenv.study import (
     make_jobs,
     parse_overrides,
     run_study,
+    simulation_sources,
 )
 
 SHORT = {"duration": 12.0}
@@ -103,6 +104,16 @@ def test_parse_overrides_dotted_keys_and_toml_values():
         "duration": 20, "driver": {"visibility": [150.0, 150.0]}, "oncoming": {"count": 1}}
     with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_overrides(["duration"])
+
+
+def test_the_code_fingerprint_covers_the_simulation_and_nothing_else():
+    names = set(simulation_sources())
+    assert {"sharedenv.env", "sharedenv.nmpc", "sharedenv.steering", "sharedenv.arbitration",
+            "sharedenv.scenario", "sharedenv.traffic", "sharedenv.vehicle", "sharedenv.drivers.scripted",
+            "sharedenv.config"} <= names
+    assert not names & {"sharedenv.study", "sharedenv.report", "sharedenv.stats", "sharedenv.trace",
+                        "sharedenv.cli", "sharedenv.questionnaire", "sharedenv.drivers.human"}
+    assert all(p.is_file() and p.suffix == ".py" for p in simulation_sources().values())
 
 
 # ------------------------------------------------------------------------------------------------ a study
