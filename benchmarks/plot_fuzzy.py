@@ -1,7 +1,7 @@
 """Figures of the corrective fuzzy arbitration: membership functions and the λ surface.
 
 Run: ``.venv/bin/python benchmarks/plot_fuzzy.py [--out docs/figures] [--method sugeno|mamdani]``.
-Writes ``fuzzy_membership.png`` and ``fuzzy_surface.png`` (λ over e_y × ė_y for DTC Near / 75 m / Far).
+Writes ``fuzzy_membership.png`` and ``fuzzy_surface.png`` (λ over e_y × ė_y for DTC Near / 150 m / Far).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def plot_membership(cfg: FuzzyConfig, path: Path) -> None:
     panels = (
         (cfg.ey_labels, cfg.ey_mf, np.linspace(-1.5, 5.0, 651), "input 1: vehicle position e_y [m]"),
         (cfg.rate_labels, cfg.rate_mf, np.linspace(-1.0, 1.0, 401), "input 2: driver intention ė_y [m/s]"),
-        (cfg.dtc_labels, cfg.dtc_mf, np.linspace(0.0, 200.0, 401), "input 3: maneuver risk DTC [m]"),
+        (cfg.dtc_labels, cfg.dtc_mf, np.linspace(0.0, 300.0, 601), "input 3: maneuver risk DTC [m]"),
     )
     for ax, (labels, mfs, x, title) in zip(axes, panels, strict=False):
         for label, mf in zip(labels, mfs, strict=True):
@@ -66,8 +66,8 @@ def plot_surface(cfg: FuzzyConfig, path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), sharey=True, layout="constrained")
     for ax, dtc, title in zip(
         axes,
-        (25.0, 75.0, np.inf),
-        ("DTC = 25 m (Near)", "DTC = 75 m (between)", "nothing oncoming (Far)"),
+        (50.0, 150.0, np.inf),
+        ("DTC = 50 m (Near)", "DTC = 150 m (between)", "nothing oncoming (Far)"),
         strict=True,
     ):
         lam = fuzzy_authority(e.ravel(), r.ravel(), dtc, cfg).reshape(e.shape)

@@ -305,8 +305,12 @@ class FuzzyConfig:
     """Trapezoids over ė_y [m/s] (+ away from the right lane, to the left; Euro NCAP LDW: 0.2-0.5 m/s)."""
     dtc_labels: tuple[str, ...] = ("Far", "Near")
     """Maneuver-risk labels (input 3)."""
-    dtc_mf: tuple[Trap, ...] = ((50.0, 100.0, _INF, _INF), (-_INF, -_INF, 50.0, 100.0))
-    """Trapezoids over the DTC to the oncoming vehicle [m] (+inf: none sensed → Far)."""
+    dtc_mf: tuple[Trap, ...] = ((100.0, 200.0, _INF, _INF), (-_INF, -_INF, 100.0, 200.0))
+    """Trapezoids over the DTC to the oncoming vehicle [m] (+inf: none sensed → Far). Scaled to the closing
+    speed of the corrective scenario (≈ 45 m/s, 90 km/h each way): Near below 100 m (≈ 2.2 s to impact) and
+    Far beyond 200 m (≈ 4.4 s), so authority rises while an aborted overtake (≈ 2-3 s back to the right lane)
+    can still be completed, and within the automation's sensor range (250-350 m) — earlier than the driver
+    sees in fog. The paper's Fig. 5 gives labels, not breakpoints; 50/100 m left ≈ 1-2 s, too late."""
     out_labels: tuple[str, ...] = ("Low", "Medium", "High")
     """Authority labels (output)."""
     out_singletons: tuple[float, ...] = (0.5, 4.0, 8.0)

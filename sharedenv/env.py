@@ -331,10 +331,11 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                                   ego_prediction=pred, others_prediction=others, horizon=n)
 
     def _ax(self, vx: float) -> float:
+        """ACC acceleration (sharedenv.scenario.acc_acceleration) to the world's lead."""
         world = self.world
         assert world is not None
-        acc = self.scenario_config.acc
-        return acc_acceleration(vx, self.episode_spec.acc_set_speed, world.lead_gap, world.lead_speed, acc)
+        return acc_acceleration(vx, self.episode_spec.acc_set_speed, world.lead_gap, world.lead_speed,
+                                self.scenario_config.acc)
 
     def _observation(self) -> np.ndarray:
         world = self.world

@@ -509,10 +509,17 @@ class World:
     ``dtc_moto``, ``dtc_lead``, ``moto_e_y``, ``crashed``, ``off_road``, ``road_departure``; per road user
     (aligned with ``users``) ``dtcs`` [m] and ``ttcs`` [s].
 
-    Lead = nearest same-direction user ahead whose body overlaps the ego's current lane (lane 0 if
-    e_y < lane_width/2, else lane 1). Oncoming = oncoming cars (not the motorcycle); ``oncoming_*`` refer to
-    the nearest one whose centre is ahead of the ego's centre, ``dtc_oncoming`` to the nearest at all.
+    Lead (the ACC's target) = nearest same-direction user whose centre is ahead of the ego's and whose body
+    overlaps the ego's body laterally, widened by ``LEAD_MARGIN`` on each side. So the truck stays the lead
+    until the ego has fully left the right lane, and becomes the lead again as soon as a returning ego comes
+    near its lane: the ACC then brakes to merge back behind it (gap < 0 alongside it) instead of cruising
+    into its side, as a lane-change-aware ACC does. Oncoming = oncoming cars (not the motorcycle);
+    ``oncoming_*`` refer to the nearest one whose centre is ahead of the ego's centre, ``dtc_oncoming`` to
+    the nearest at all.
     """
+
+    LEAD_MARGIN = 0.5
+    """Lateral margin on each side of the ego body for the ACC's lead selection [m]."""
 
     EXACT_WITHIN = 20.0
     """Bounding-box gap below which DTC is computed exactly for the rotated rectangles [m]."""
@@ -587,7 +594,7 @@ class World:
         aca, asa = abs(ca), abs(sa)
         exa, eya = hla * aca + hwa * asa, hla * asa + hwa * aca
         lw = self.road.lane_width
-        lane_c = 0.0 if ego_l < 0.5 * lw else lw
+        lead_band = hwa + self.LEAD_MARGIN
         vis = self.spec.visibility
         near = self.EXACT_WITHIN
         dtcs, ttcs = [], []
@@ -632,7 +639,7 @@ class World:
             if tt < ttc_min:
                 ttc_min = tt
             if u.direction == 1:
-                if ds > 0.0 and abs(u.l - lane_c) < 0.5 * (lw + u.width):
+                if ds > 0.0 and abs(u.l - ego_l) < lead_band + 0.5 * u.width:
                     g = ds - hla - hlb
                     if g < lead_gap:
                         lead_gap, lead_speed, dtc_lead = g, u.speed, d
