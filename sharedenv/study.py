@@ -693,6 +693,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
 
 def _study_cli(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.parser
+    if args.address is not None and args.backend != "ray":
+        parser.error("argument --address: needs --backend ray")
     try:
         overrides = parse_overrides(args.overrides)
     except ValueError as exc:
@@ -712,7 +714,14 @@ def _study_cli(args: argparse.Namespace) -> int:
               f"events × {len(config.conditions)} conditions = {len(make_jobs(config))} episodes, "
               f"{config.workers} workers -> {config.out}", file=sys.stderr)
     try:
-        result = run_study(config, progress=not args.no_progress)
+        if args.backend == "local":
+            result = run_study(config, progress=not args.no_progress)
+        else:  # issue 8: Ray tasks (sharedenv/ray_backend.py), local instance or --address
+            from sharedenv.ray_backend import select_backend
+
+            n_jobs = len(make_jobs(config))
+            with select_backend(args.backend, args.address, config.workers, n_jobs) as (be, n):
+                result = run_study(config, progress=not args.no_progress, backend=be, batch_size=n)
     except StudyConfigError as exc:
         parser.error(f"argument {_FLAGS.get(exc.field, exc.field)}: {exc.detail}")
     except KeyboardInterrupt:
@@ -753,5 +762,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="worker processes (default: 2)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: runs/<use_case>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local process pool (default) or Ray tasks (a local Ray instance with --workers "
+                        "CPUs, or the cluster at --address)")
+    p.add_argument("--address", default=None, metavar="auto|HOST:PORT|ray://HOST:PORT",
+                   help="Ray cluster to run on (with --backend ray; default: a private local instance)")
     p.set_defaults(func=_study_cli, parser=p)
     return p

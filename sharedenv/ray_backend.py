@@ -1,0 +1,187 @@
+"""Ray backend for studies and sweeps: :func:`sharedenv.study.run_batch` as Ray tasks (extra ``ray``).
+
+A :class:`RayBackend` is a study backend (``backend(batches, workers)`` yielding each batch's results as
+they finish, see :data:`sharedenv.study.Backend`). Every batch (several episodes, to amortise the per-task
+overhead) becomes one task declared with ``ray.remote(max_retries=..., retry_exceptions=True)``: a task
+whose worker dies (killed, out of memory, node lost) or that raises is re-run, up to ``max_retries`` times.
+A batch is a pure function of its inputs, so a retried task returns the very same results, and the main
+process (the only one that writes files) stores each result atomically as it arrives; an interrupted study
+resumes from the stored episodes (:func:`sharedenv.study.run_study`).
+
+Where the tasks run:
+
+* ``address=None``: a private local Ray instance with ``num_cpus`` CPUs (``ray.init(address="local",
+  include_dashboard=False)``), started on first use and shut down by :meth:`RayBackend.close`; a
+  ``RAY_ADDRESS`` in the environment is ignored.
+* ``address="auto"`` (the cluster this node belongs to, e.g. after ``ray start --head``), ``"HOST:PORT"``
+  (a GCS address) or ``"ray://HOST:10001"`` (Ray Client): an existing cluster; ``close`` only disconnects.
+  Every node needs the same sharedenv installed: a worker whose simulation code differs from the driver's
+  (:func:`sharedenv.study.code_digest`) is refused with an error, because the episode fingerprints would lie.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from sharedenv.study import Backend, Batch, EpisodeResult, code_digest, run_batch
+
+__all__ = ["RayBackend", "FAULTS", "default_batch_size", "select_backend"]
+
+FAULTS = ("exit", "raise")
+"""Fault injection (tests): "exit" kills the worker process (``os._exit``), "raise" raises in the task."""
+
+
+class InjectedFault(RuntimeError):
+    """The exception of the "raise" fault injection."""
+
+
+def _run_batch_task(batch: Batch, fault: str | None,
+                    fault_dir: str | None) -> tuple[str, list[EpisodeResult]]:
+    """The Ray task: run one batch; return the worker's code digest with the results.
+
+    With ``fault`` set, the first attempt of each batch fails (a marker file in ``fault_dir``, which the
+    driver and the workers share, records the attempt): the retry must then produce the results.
+    """
+    if fault is not None and fault_dir is not None:
+        marker = Path(fault_dir) / f"{batch.jobs[0].stem.replace('/', '__')}.{fault}"
+        if not marker.exists():
+            marker.touch()
+            if fault == "exit":
+                os._exit(1)
+            raise InjectedFault(f"injected fault on the first attempt of {marker.name}")
+    return code_digest(), run_batch(batch)
+
+
+def default_batch_size(n_jobs: int, cpus: int, per_cpu: int = 4, largest: int = 8) -> int:
+    """Episodes per task: about ``per_cpu`` tasks per CPU (load balance), at most ``largest`` each."""
+    return max(1, min(largest, n_jobs // max(1, per_cpu * cpus)))
+
+
+class RayBackend:
+    """Run study batches as Ray tasks; usable as a context manager (``close`` on exit).
+
+    Args:
+        address: None for a private local instance, else ``"auto"``, ``"HOST:PORT"`` or ``"ray://..."``.
+        num_cpus: CPUs of the local instance (None: the ``workers`` of the first call); ignored with an
+            address.
+        max_retries: re-runs of a task whose worker died or that raised (Ray's ``max_retries`` with
+            ``retry_exceptions=True``).
+        temp_dir: Ray's session folder for the local instance (None: a fresh short folder under /tmp; Ray's
+            socket paths must stay short).
+        log_to_driver: forward the workers' stdout/stderr to this process.
+        fault, fault_dir: fault injection for tests (see :data:`FAULTS`).
+    """
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, max_retries: int = 3,
+                 temp_dir: str | None = None, log_to_driver: bool = True, fault: str | None = None,
+                 fault_dir: str | None = None) -> None:
+        if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
+            raise ValueError(f"max_retries = {max_retries!r}; allowed an integer ≥ 0")
+        bad_cpus = isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1
+        if num_cpus is not None and bad_cpus:
+            raise ValueError(f"num_cpus = {num_cpus!r}; allowed None or an integer ≥ 1")
+        if fault is not None and (fault not in FAULTS or fault_dir is None):
+            raise ValueError(f"fault = {fault!r}; allowed None or one of {FAULTS} with a fault_dir")
+        self.address = address
+        self.num_cpus = num_cpus
+        self.max_retries = max_retries
+        self.temp_dir = temp_dir
+        self.log_to_driver = log_to_driver
+        self.fault = fault
+        self.fault_dir = fault_dir
+        self._started = False
+        self._task: Any = None
+
+    # -------------------------------------------------------------------------------------------- lifecycle
+
+    def start(self, workers: int = 2) -> None:
+        """Connect to the cluster, or start the local instance (once; ``workers`` CPUs by default)."""
+        import ray
+
+        if self._task is not None:
+            return
+        if not ray.is_initialized():
+            if self.address is None:
+                temp = self.temp_dir or tempfile.mkdtemp(prefix="se_ray_")
+                ray.init(address="local", num_cpus=self.num_cpus or max(1, workers), include_dashboard=False,
+                         log_to_driver=self.log_to_driver, _temp_dir=temp, configure_logging=False)
+            else:
+                ray.init(address=self.address, log_to_driver=self.log_to_driver, configure_logging=False)
+            self._started = True
+        remote = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=True)
+        self._task = remote(_run_batch_task)
+
+    def cpus(self) -> int:
+        """CPUs of the connected cluster."""
+        import ray
+
+        return int(ray.cluster_resources().get("CPU", 1))
+
+    def close(self) -> None:
+        """Shut the local instance down / disconnect from the cluster (only if this backend started it)."""
+        import ray
+
+        if self._started and ray.is_initialized():
+            ray.shutdown()
+        self._started = False
+        self._task = None
+
+    def __enter__(self) -> RayBackend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -------------------------------------------------------------------------------------------- backend
+
+    def __call__(self, batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
+        """Submit every batch as a task and yield each batch's results as it completes (any order).
+
+        Raises:
+            RuntimeError: a worker runs other simulation code than this process.
+            ray.exceptions.RayError: a task failed after all retries.
+        """
+        if not batches:
+            return
+        import ray
+
+        self.start(workers)
+        mine = code_digest()
+        pending = [self._task.remote(b, self.fault, self.fault_dir) for b in batches]
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                digest, results = ray.get(done[0])
+                if digest != mine:
+                    raise RuntimeError(f"a Ray worker runs other sharedenv simulation code (code digest "
+                                       f"{digest[:12]}, this process {mine[:12]}): install the same "
+                                       "sharedenv on every node")
+                yield results
+        finally:
+            for ref in pending:
+                ray.cancel(ref)
+
+
+@contextlib.contextmanager
+def select_backend(name: str, address: str | None, workers: int, n_jobs: int,
+                   batch_size: int | None = None) -> Iterator[tuple[Backend | None, int]]:
+    """``(backend, batch_size)`` for ``run_study``: ``local`` -> (None, 1) (the default local pool);
+    ``ray`` -> a started :class:`RayBackend` (local instance with ``workers`` CPUs, or ``address``) and a
+    batch size (:func:`default_batch_size` over the cluster's CPUs unless given), closed on exit."""
+    if name == "local":
+        if address is not None:
+            raise ValueError("--address needs --backend ray")
+        yield None, batch_size or 1
+        return
+    if name != "ray":
+        raise ValueError(f"backend {name!r}; allowed 'local' or 'ray'")
+    with RayBackend(address=address, num_cpus=workers if address is None else None) as backend:
+        backend.start(workers)
+        size = batch_size or default_batch_size(n_jobs, backend.cpus())
+        yield backend, size
+
