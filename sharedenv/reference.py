@@ -1,0 +1,182 @@
+"""Reference episodes: fixed-seed runs whose episode-log digests are stored and checked in CI.
+
+Seven short episodes (corrective with the fuzzy arbitration and manual, evasive with the rules and manual,
+one in torque mode, one ending in a crash), each driven by a scripted driver of the default population from a fixed seed
+(the study's episode loop, :func:`sharedenv.study.run_episode`). Their :meth:`EpisodeLog.digest` values (SHA-256
+over every reproducible log column and the meta, see ``sharedenv.episode_log``) are stored in
+``tests/data/reference_episodes.json``; ``tests/test_reliability_reproducibility.py`` recomputes and compares
+them, so any change of behaviour — physics, NMPC numerics, arbitration, traffic, drivers, logging — is caught.
+
+Usage::
+
+    python -m sharedenv.reference            # recompute and compare; exit 1 and name the changed episodes
+    python -m sharedenv.reference --update   # rewrite the stored digests (behaviour changed on purpose)
+    python -m sharedenv.reference --print    # print the digests as JSON (used by the cross-process test)
+
+When behaviour changes on purpose, update the digests *and* bump ``sharedenv.env.ENV_VERSION`` (and the
+registered ids) so that old results are not mixed with new ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["REFERENCE_EPISODES", "ReferenceEpisode", "DEFAULT_FILE", "run_reference", "compute_digests",
+           "load_reference", "compare", "main"]
+
+DEFAULT_FILE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference_episodes.json"
+"""Where the digests are stored (in the source tree)."""
+
+_FORMAT = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceEpisode:
+    """One reference run: env id, arbitration, action mode, scenario overrides, driver (by name) and seed."""
+
+    name: str
+    env_id: str
+    arbitration: str
+    action_mode: str
+    scenario: dict[str, Any]
+    driver: str
+    seed: int
+
+
+# the drivers' overtake cue comes early and oncoming cars meet the ego soon after in fog, so the short corrective
+# runs contain overtakes, corrections, a near miss (manual) and a crash (terminated episode); the motorcycle
+# invades early in the evasive ones
+_CORRECTIVE = {"duration": 15.0, "driver": {"overtake_time": [2.0, 3.0], "visibility": [80.0, 100.0]},
+               "oncoming": {"first_meet": [6.0, 9.0]}}
+_CRASH = {**_CORRECTIVE, "oncoming": {"first_meet": [9.0, 12.0]}}
+_EVASIVE = {"duration": 8.0, "motorcycle": {"invasion_time": [1.5, 2.5]}}
+_C, _E = "sharedenv/Corrective-v0", "sharedenv/Evasive-v0"
+
+REFERENCE_EPISODES: tuple[ReferenceEpisode, ...] = (
+    ReferenceEpisode("corrective-fuzzy-overtake", _C, "fuzzy", "angle", _CORRECTIVE, "D5", 102),
+    ReferenceEpisode("corrective-fuzzy-correction", _C, "fuzzy", "angle", _CORRECTIVE, "D1", 101),
+    ReferenceEpisode("corrective-manual", _C, "manual", "angle", _CORRECTIVE, "D1", 101),
+    ReferenceEpisode("corrective-fuzzy-torque", _C, "fuzzy", "torque", _CORRECTIVE, "D5", 102),
+    ReferenceEpisode("corrective-fuzzy-crash", _C, "fuzzy", "angle", _CRASH, "D1", 101),
+    ReferenceEpisode("evasive-rules", _E, "rules", "angle", _EVASIVE, "D2", 201),
+    ReferenceEpisode("evasive-manual", _E, "manual", "angle", _EVASIVE, "D2", 201),
+)
+"""The reference runs (short: about 1,800 env steps in total, a few seconds)."""
+
+
+def run_reference(ref: ReferenceEpisode) -> Any:
+    """Run one reference episode in a fresh env; return its :class:`~sharedenv.episode_log.EpisodeLog`."""
+    import gymnasium as gym
+
+    import sharedenv  # noqa: F401  (registers the envs)
+    from sharedenv.drivers.population import load_population
+    from sharedenv.study import run_episode
+
+    drivers = {d.name: d for d in load_population("default")}
+    env = gym.make(ref.env_id, arbitration=ref.arbitration, action_mode=ref.action_mode, scenario=ref.scenario)
+    try:
+        return run_episode(env, drivers[ref.driver], ref.seed)
+    finally:
+        env.close()
+
+
+def _summary(log: Any) -> dict[str, Any]:
+    """A few numbers stored beside each digest, to see at a glance *what* changed."""
+    return {"steps": len(log), "s_end": round(float(log["s"][-1]), 3),
+            "e_y_max": round(float(log["e_y"].max()), 4), "e_y_min": round(float(log["e_y"].min()), 4),
+            "authority_max": round(float(log["authority"].max()), 4),
+            "nmpc_failures": int((log["nmpc_status"] > 0).sum()), "crashed": bool(log["crashed"].any())}
+
+
+def compute_digests(refs: Sequence[ReferenceEpisode] = REFERENCE_EPISODES) -> dict[str, Any]:
+    """The reference document: env version and, per episode, its definition, digest and summary."""
+    from sharedenv.env import ENV_VERSION
+
+    episodes = {}
+    for ref in refs:
+        log = run_reference(ref)
+        episodes[ref.name] = {"definition": dataclasses.asdict(ref), "digest": log.digest(), **_summary(log)}
+    return {"format": _FORMAT, "env_version": ENV_VERSION, "episodes": episodes}
+
+
+def load_reference(path: str | Path = DEFAULT_FILE) -> dict[str, Any]:
+    """The stored reference document (ValueError naming the file if missing or malformed)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read the reference digests ({exc}); regenerate with "
+                         "`python -m sharedenv.reference --update`") from None
+    if not isinstance(doc, dict) or doc.get("format") != _FORMAT or not isinstance(doc.get("episodes"), dict):
+        raise ValueError(f"{path}: not a reference-digest file of format {_FORMAT}")
+    return doc
+
+
+def compare(stored: dict[str, Any], current: dict[str, Any]) -> list[str]:
+    """Human-readable differences between two reference documents (empty: identical behaviour)."""
+    problems = []
+    if stored.get("env_version") != current["env_version"]:
+        problems.append(f"env_version: stored {stored.get('env_version')!r}, code {current['env_version']!r} "
+                        "(update the digests after bumping ENV_VERSION)")
+    for name, cur in current["episodes"].items():
+        old = stored["episodes"].get(name)
+        if old is None:
+            problems.append(f"{name}: no stored digest")
+        elif old.get("definition") != cur["definition"]:
+            problems.append(f"{name}: the stored definition differs from REFERENCE_EPISODES")
+        elif old.get("digest") != cur["digest"]:
+            diff = {k: (old.get(k), v) for k, v in cur.items() if k not in ("definition", "digest")
+                    and old.get(k) != v}
+            problems.append(f"{name}: digest changed; summary (stored, now): {diff or 'same summary'}")
+    for name in sorted(set(stored["episodes"]) - set(current["episodes"])):
+        problems.append(f"{name}: stored but no longer a reference episode")
+    return problems
+
+
+UPDATE_HINT = ("If the change of behaviour is intended: bump sharedenv.env.ENV_VERSION (and the registered env "
+               "ids) and run `python -m sharedenv.reference --update`, then commit "
+               "tests/data/reference_episodes.json. Otherwise find the change that altered the episodes.")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sharedenv.reference", description=__doc__.splitlines()[0])
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--update", action="store_true", help="rewrite the stored digests")
+    mode.add_argument("--print", action="store_true", help="print the current digests as JSON")
+    parser.add_argument("--file", type=Path, default=DEFAULT_FILE, help=f"digest file (default {DEFAULT_FILE})")
+    args = parser.parse_args(argv)
+    current = compute_digests()
+    text = json.dumps(current, sort_keys=True, indent=1) + "\n"
+    if args.print:
+        sys.stdout.write(text)
+        return 0
+    if args.update:
+        args.file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.file.with_name(args.file.name + ".tmp")
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(args.file)
+        for name, ep in current["episodes"].items():
+            print(f"{name:26s} {ep['digest'][:16]}  {ep['steps']} steps")
+        print(f"wrote {args.file} (env_version {current['env_version']!r}). Reminder: if behaviour changed on "
+              "purpose, bump sharedenv.env.ENV_VERSION too (then rerun --update).")
+        return 0
+    try:
+        problems = compare(load_reference(args.file), current)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if problems:
+        print("reference episodes changed:\n  " + "\n  ".join(problems) + "\n" + UPDATE_HINT, file=sys.stderr)
+        return 1
+    print(f"all {len(current['episodes'])} reference episodes reproduce their stored digests")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
