@@ -148,6 +148,15 @@ class ArbitrationDecision:
     mode: str
     """One of :data:`MODES`."""
 
+    def __post_init__(self) -> None:
+        a = self.authority
+        if not (type(a) is float and 0.0 <= a < _INF):      # fast path: a finite float ≥ 0 (NaN fails it)
+            if isinstance(a, bool) or not isinstance(a, numbers.Real) or not 0.0 <= float(a) < _INF:
+                raise ValueError(f"ArbitrationDecision.authority = {a!r}: expected a finite number ≥ 0 [N·m]")
+            object.__setattr__(self, "authority", float(a))
+        if self.mode not in MODES:
+            raise ValueError(f"ArbitrationDecision.mode = {self.mode!r}; allowed one of {MODES}")
+
 
 @runtime_checkable
 class Arbitration(Protocol):

@@ -473,3 +473,63 @@ def test_cli_bad_arguments_in_a_subprocess(tmp_path: Path) -> None:
         assert named in p.stderr
         assert "Traceback" not in p.stderr
 
+
+
+# ------------------------------------------------------------------------------------------------ user arbitration
+
+class _Tampered:
+    """A user arbitration: FixedAuthority(4) with some decision fields replaced."""
+
+    def __init__(self, **fields: Any) -> None:
+        from sharedenv.arbitration import FixedAuthority
+
+        self.fields = fields
+        self.inner = FixedAuthority(4.0)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def decide(self, ctx: Any) -> Any:
+        from sharedenv.arbitration import ArbitrationDecision
+
+        d = self.inner.decide(ctx)
+        values = {"authority": d.authority, "ey_lower": d.ey_lower, "ey_upper": d.ey_upper, "mode": d.mode}
+        return ArbitrationDecision(**{**values, **self.fields})
+
+
+@pytest.mark.parametrize(("fields", "named"), [
+    ({"authority": float("nan")}, "authority = nan"),
+    ({"authority": -1.0}, "authority = -1.0"),
+    ({"authority": float("inf")}, "authority = inf"),
+    ({"authority": "4"}, "authority = '4'"),
+    ({"mode": "panic"}, "mode = 'panic'"),
+    ({"ey_lower": np.zeros(5)}, "ey_lower must have shape (31,)"),
+])
+def test_bad_user_arbitration_decision_raises_before_any_state_change(fields: dict[str, Any], named: str) -> None:
+    bad = CorrectiveEnv(_Tampered(**fields), scenario=SHORT)
+    good = CorrectiveEnv(_Tampered(), scenario=SHORT)
+    for e in (bad, good):
+        e.reset(seed=4)
+    with pytest.raises(ValueError) as err:
+        bad.step(np.array([0.2], dtype=np.float32))
+    assert named in str(err.value)
+    bad.arbitration, good.arbitration = _Tampered(), _Tampered()     # the user fixes it: no harm done
+    for _ in range(5):
+        np.testing.assert_array_equal(bad.step(np.array([0.2], dtype=np.float32))[0],
+                                      good.step(np.array([0.2], dtype=np.float32))[0])
+
+
+def test_user_arbitration_not_implementing_the_protocol() -> None:
+    with pytest.raises(TypeError, match="Arbitration protocol"):
+        CorrectiveEnv(arbitration=object())
+
+
+@pytest.mark.xfail(strict=False, reason="known gap (reported to the lead): a user arbitration's λ above "
+                   "NmpcConfig.authority_max is clipped by the NMPC but not by env.step for the execution level "
+                   "(damping b·sqrt((λ+1)/2)), giving non-finite states")
+def test_user_arbitration_authority_above_the_maximum() -> None:
+    e = CorrectiveEnv(_Tampered(authority=1e6), scenario=SHORT)
+    e.reset(seed=4)
+    for _ in range(5):
+        obs, *_ = e.step(np.array([0.2], dtype=np.float32))
+        assert np.all(np.isfinite(obs))
