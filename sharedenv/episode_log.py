@@ -148,9 +148,13 @@ class EpisodeLog:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, meta=np.array(json.dumps(self.meta, sort_keys=True)), **self.columns)
-        tmp.replace(path)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, meta=np.array(json.dumps(self.meta, sort_keys=True)), **self.columns)
+            tmp.replace(path)
+        except BaseException:       # e.g. Ctrl-C mid-write: leave no partial file behind
+            tmp.unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod
