@@ -139,6 +139,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+    CORRIDOR_MARGIN: ClassVar[float] = 0.3
+    """Lateral clearance kept to a vehicle being passed by the NMPC's lower e_y bound [m]."""
     use_case: ClassVar[str] = "corrective"
     default_arbitration: ClassVar[str] = "fuzzy"
 
@@ -163,6 +165,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.scenario_config.use_case != self.use_case:
             raise ConfigError(f"scenario {self.scenario_config.name!r} is a {self.scenario_config.use_case!r} "
                               f"scenario; this env ({type(self).__name__}) needs use_case {self.use_case!r}")
+        acc = self.scenario_config.acc
+        self._acc_overtake = dataclasses.replace(acc, a_max=acc.overtake_a_max)
         self.plant_config = plant if plant is not None else PlantConfig()
         if isinstance(nmpc, str):
             if nmpc not in NMPC_PRESETS:
@@ -266,7 +270,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                            float(st[IOMEGA]), t_start])
             road = world.road
             curvature = road.curvature_profile(self._s + vx * self._stage_times)
-            sol = self.nmpc.solve(x0, lam, decision.ey_upper, decision.ey_lower, curvature)
+            sol = self.nmpc.solve(x0, lam, decision.ey_upper, self._corridor_lower(decision.ey_lower, vx),
+                                  curvature)
             t_end, status = sol.torque, sol.status
             solve_ms = sol.solve_ms if self.measure_time else 0.0
             self._prediction = sol.predicted
@@ -331,11 +336,40 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                                   ego_prediction=pred, others_prediction=others, horizon=n)
 
     def _ax(self, vx: float) -> float:
-        """ACC acceleration (sharedenv.scenario.acc_acceleration) to the world's lead."""
+        """ACC acceleration (sharedenv.scenario.acc_acceleration) to the world's lead (lateral-overlap rule).
+
+        While the ego's centre is in the left lane (overtaking) the set speed is ``AccParams.overtake_speed``
+        when configured: the driver's kick-down that overrides the ACC to pass.
+        """
         world = self.world
         assert world is not None
-        return acc_acceleration(vx, self.episode_spec.acc_set_speed, world.lead_gap, world.lead_speed,
-                                self.scenario_config.acc)
+        gap, v_lead = world.lead_gap, world.lead_speed
+        acc = self.scenario_config.acc
+        if acc.overtake_speed > 0.0 and self._e_y > 0.5 * world.road.lane_width:
+            return acc_acceleration(vx, acc.overtake_speed, gap, v_lead, self._acc_overtake)
+        return acc_acceleration(vx, self.episode_spec.acc_set_speed, gap, v_lead, acc)
+
+    def _corridor_lower(self, ey_lower: np.ndarray, vx: float) -> np.ndarray:
+        """Raise the NMPC's lower e_y bound at the stages where the ego, already clear of the truck's lane, is
+        predicted alongside it: the lane-centre reference must never steer the car into a vehicle it is passing.
+        A safety layer of the operational level, applied to every arbitration (beyond the paper)."""
+        world = self.world
+        assert world is not None
+        truck = world.truck
+        if truck is None:
+            return ey_lower
+        veh = self.plant_config.vehicle
+        floor = truck.l + 0.5 * (truck.width + veh.width) + self.CORRIDOR_MARGIN
+        if self._e_y < floor - self.CORRIDOR_MARGIN:      # behind it / in its lane: following, not passing
+            return ey_lower
+        ts = self._stage_times
+        ego_s = self._s + (self._prediction[:, 0] if self._prediction is not None else vx * ts)
+        overlap = np.abs(ego_s - (truck.s + truck.v_s * ts)) < 0.5 * (veh.length + truck.length) + 2.0
+        if not overlap.any():
+            return ey_lower
+        out = np.array(ey_lower, dtype=np.float64)
+        out[overlap] = np.maximum(out[overlap], floor)
+        return out
 
     def _observation(self) -> np.ndarray:
         world = self.world

@@ -88,9 +88,16 @@ class AccParams:
     """Largest deceleration (most negative acceleration) [m/s²]."""
     a_max: float = 1.5
     """Largest acceleration [m/s²]."""
+    overtake_speed: float = 0.0
+    """Set speed while the ego's centre is in the left lane during an overtake [m/s] — the driver's
+    kick-down that overrides the ACC to pass (0 = off: the ACC keeps ``set_speed``)."""
+    overtake_a_max: float = 2.5
+    """Largest acceleration while overtaking [m/s²]."""
 
     def __post_init__(self) -> None:
         _check_range(self, "set_speed", 0.0, 60.0)
+        _check_range(self, "overtake_speed", 0.0, 60.0)
+        _check_range(self, "overtake_a_max", 0.0, 10.0, low_open=True)
         _check_range(self, "time_gap", 0.1, 10.0)
         _check_range(self, "standstill_gap", 0.0, 50.0)
         _check_range(self, "k_gap", 0.0, 10.0, low_open=True)
@@ -148,6 +155,12 @@ class OncomingConfig:
     first_meet: Range = (2.0, 30.0)
     """Nominal time at which the first car's front reaches the ego's front, after the driver's intended
     overtake start ``DriverConfig.overtake_time`` [s] (inside the overtake window → an unsafe overtake)."""
+    early_share: float = 0.0
+    """Probability that the first car's meeting time is drawn from ``early_meet`` instead of ``first_meet``
+    [-]: a mixture of overtakes a correction can still resolve (the car appears while the ego is still near
+    the truck's rear) and later meetings (safe overtakes, or ones caught alongside the truck)."""
+    early_meet: Range = (4.0, 9.0)
+    """Meeting time of the first car after ``DriverConfig.overtake_time`` when drawn early [s]."""
     headway: Range = (3.0, 10.0)
     """Time between the nominal meeting times of successive cars [s]."""
     length: float = 4.5
@@ -161,6 +174,8 @@ class OncomingConfig:
                 f"OncomingConfig.count = {self.count!r} is out of range; allowed an integer in [0, 20]")
         _check_interval(self, "speed", 0.5, 60.0)
         _check_interval(self, "first_meet", -100.0, 600.0)
+        _check_range(self, "early_share", 0.0, 1.0)
+        _check_interval(self, "early_meet", -100.0, 600.0)
         _check_interval(self, "headway", 0.0, 600.0)
         _check_range(self, "length", 1.0, 20.0)
         _check_range(self, "width", 0.5, 3.5)
@@ -453,7 +468,8 @@ def sample_episode(config: ScenarioConfig, rng: np.random.Generator, ego_length:
     else:
         truck_speed, truck_s0, t_ot = 0.0, math.nan, 0.0
     speeds, meets = [], []
-    t_meet = overtake_time + _draw(rng, c.oncoming.first_meet)
+    early = c.oncoming.early_share > 0.0 and rng.random() < c.oncoming.early_share
+    t_meet = overtake_time + _draw(rng, c.oncoming.early_meet if early else c.oncoming.first_meet)
     for k in range(c.oncoming.count):
         if k > 0:
             t_meet += _draw(rng, c.oncoming.headway)

@@ -21,7 +21,7 @@ EVASIVE = "sharedenv/Evasive-v0"
 # one oncoming car meeting the ego 8 s after the overtake cue, clear visibility: an overtake started at the cue
 # (t = 10 s) meets it while the ego is beside the truck
 UNSAFE = {"truck": {"speed": [19.4, 19.4], "gap": [80.0, 80.0]},
-          "oncoming": {"count": 1, "speed": [25.0, 25.0], "first_meet": [8.0, 8.0]},
+          "oncoming": {"count": 1, "speed": [25.0, 25.0], "first_meet": [8.0, 8.0], "early_share": 0.0},
           "driver": {"visibility": [200.0, 200.0], "overtake_time": [10.0, 10.0]}}
 CLEAR = {"oncoming": {"count": 0}, "driver": {"visibility": [200.0, 200.0]}}
 

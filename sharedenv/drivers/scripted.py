@@ -156,6 +156,10 @@ class DriverParams:
     curvature feedforward (1 = exact) [-]."""
     hold_time: float = 0.3
     """Time constant of the proprioceptive loop that makes the wheel reach the planned angle [s]."""
+    hold_torque: float = 4.0
+    """Largest arm torque the proprioceptive loop adds to reach the planned angle [N·m] (it exists to hold
+    the wheel against the self-aligning torque, ≈ 1-3 N·m; a driver does not wind up to full arm strength
+    to hold a plan against a wheel that pushes back, so a haptic torque above this is felt and followed)."""
     noise_std: float = 0.0
     """Standard deviation of white steering noise added to the intended angle each step [rad] (0: none)."""
     arm: ArmParams = dataclasses.field(default_factory=ArmParams)
@@ -191,6 +195,7 @@ class DriverParams:
         _check_range(self, "torque_deadband", 0.0, 10.0)
         _check_range(self, "ff_gain", 0.0, 2.0)
         _positive(self, "hold_time")
+        _check_range(self, "hold_torque", 0.0, 50.0)
         _check_range(self, "noise_std", 0.0, 0.5)
 
     def reaction_steps(self, dt: float = 0.05) -> int:
@@ -325,7 +330,7 @@ class ScriptedDriver(BaseDriver):
         opposing = abs(felt) > p.torque_deadband and felt * error < 0.0
         off_plan = abs(float(obs[E_Y]) - self.lateral_target)
         c = p.compliance * max(0.0, 1.0 - off_plan / p.yield_tolerance) if opposing else 0.0
-        x_max = p.arm.torque_max / max(p.arm.K_arm, 1e-6)
+        x_max = min(p.hold_torque, p.arm.torque_max) / max(p.arm.K_arm, 1e-6)
         self._x = min(max(self._x + (1.0 - c) * error * self.dt / p.hold_time, -x_max), x_max)
         target = -c * error
         self._yield += (target - self._yield) * min(self.dt / p.yield_time, 1.0)
