@@ -467,7 +467,7 @@ def _play(args: argparse.Namespace) -> int:
             kwargs["scenario"] = args.scenario
         env = gym.make(env_id, **kwargs)
     except (RuntimeError, ValueError, _ConfigError) as exc:
-        print(f"sharedenv play: {exc}", file=sys.stderr)
+        print(f"sharedenv play: error: {exc}", file=sys.stderr)
         return 2
     print(f"{env_id}: {args.device}; arrows / stick steer, P pauses, ESC quits")
     log = SessionLog({"env_id": env_id, "device": args.device, "action_mode": args.action_mode,
