@@ -22,6 +22,7 @@ from sharedenv import observation as ob
 from sharedenv.arbitration import Arbitration, ArbitrationContext, ArbitrationDecision, make_arbitration
 from sharedenv.config import (
     NMPC_PRESETS,
+    ArmParams,
     ConfigError,
     DriverInputParams,
     NmpcConfig,
@@ -204,8 +205,22 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode; ``seed`` fixes the sampled event, the spaces' RNGs and so the whole episode."""
+        """Start an episode; ``seed`` fixes the sampled event, the spaces' RNGs and so the whole episode.
+
+        ``options={"driver_arm": ArmParams(...)}`` sets the driver's arm impedance (the "angle" action mode's
+        K_arm, B_arm, torque limit) from this episode on, e.g. per driver of a population.
+        """
         super().reset(seed=seed)
+        options = dict(options or {})
+        arm = options.pop("driver_arm", None)
+        if options:
+            raise ValueError(f"reset: unknown option(s) {sorted(options)}; allowed: 'driver_arm' (ArmParams)")
+        if arm is not None:
+            if not isinstance(arm, ArmParams):
+                raise TypeError(f"reset option driver_arm = {arm!r}: expected sharedenv.config.ArmParams")
+            if arm != self.plant_config.arm:
+                self.plant_config = dataclasses.replace(self.plant_config, arm=arm)
+                self.plant = ExecutionLoop(self.plant_config)
         if seed is not None:
             self.action_space.seed(seed)
             self.observation_space.seed(seed)

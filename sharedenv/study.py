@@ -361,7 +361,7 @@ def run_episode(env: Any, driver: DriverParams, seed: int) -> EpisodeLog:
     The driver receives the scenario's overtake cue (``overtake_delay = EpisodeSpec.overtake_time``) and
     overtakes only when the scenario has a truck.
     """
-    obs, _ = env.reset(seed=seed)
+    obs, _ = env.reset(seed=seed, options={"driver_arm": driver.arm})   # the driver's own arm impedance
     spec = env.unwrapped.episode_spec
     params = dataclasses.replace(driver, overtake_delay=spec.overtake_time)
     base = env.unwrapped

@@ -232,3 +232,21 @@ def test_log_columns_match_world_and_plant() -> None:
     assert row["torque_motor"] == info["torque_motor"] and row["torque_driver"] == info["torque_driver"]
     assert row["action"] == np.float32(0.05)
     assert row["t"] == pytest.approx(len(log) * 0.05)
+
+
+def test_reset_option_driver_arm_changes_the_arm_model() -> None:
+    from sharedenv.config import ArmParams
+
+    env = gym.make("sharedenv/Corrective-v0", arbitration="manual").unwrapped
+    stiff, soft = ArmParams(K_arm=40.0), ArmParams(K_arm=5.0)
+    torques = []
+    for arm in (stiff, soft):
+        env.reset(seed=0, options={"driver_arm": arm})
+        assert env.plant_config.arm == arm
+        _, _, _, _, info = env.step(np.array([0.2], dtype=np.float32))
+        torques.append(info["torque_driver"])
+    assert torques[0] > 2.0 * torques[1] > 0.0       # same intended angle, stiffer arm -> more torque
+    with pytest.raises(ValueError, match="unknown option"):
+        env.reset(seed=0, options={"arm": stiff})
+    with pytest.raises(TypeError, match="ArmParams"):
+        env.reset(seed=0, options={"driver_arm": {"K_arm": 3.0}})
