@@ -160,7 +160,8 @@ class RayBackend:
                 if digest != mine:
                     raise RuntimeError(f"a Ray worker runs other sharedenv simulation code (code digest "
                                        f"{digest[:12]}, this process {mine[:12]}): install the same "
-                                       "sharedenv on every node")
+                                       "sharedenv on every node, and do not edit the sources while a "
+                                       "study runs")
                 yield results
         finally:
             for ref in pending:
