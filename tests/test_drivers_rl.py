@@ -21,6 +21,7 @@ from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, ReactionDela
 from sharedenv.observation import E_Y, OBS_SIZE  # noqa: E402
 
 LANE_WIDTH = 3.5
+SHOULDER = 1.0        # paved shoulder width of the shipped scenarios [m]
 
 
 class CounterEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -113,6 +114,8 @@ def test_shipped_configs_load(use_case: str, algo: str) -> None:
     ({"ppo": {"net_arch": [64, 0]}}, r"PpoParams\.net_arch"),
     ({"sac": {"gamma": 1.5}}, r"SacParams\.gamma = 1\.5 is out of range"),
     ({"seed": "zero"}, r"seed = 'zero': expected an integer"),
+    ({"reward": {"w_offrod": 0.1}}, r"TrainConfig\.reward: unknown key 'w_offrod'"),
+    ({"scenario_overrides": {"duration": -1.0}}, r"duration"),
 ])
 def test_bad_config_gives_clear_error(overrides: dict[str, Any], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -237,4 +240,4 @@ def test_shipped_surrogate_keeps_its_lane_for_a_full_manual_episode(name: str, s
     episode, ey_max, full = _drive(driver, use_case, seed)
     assert full and not episode["crashed"] and not episode["road_departure"], episode
     # corrective: stays in the right lane; evasive: swerves right onto the shoulder at most
-    assert ey_max < (0.5 * LANE_WIDTH if use_case == "corrective" else LANE_WIDTH), ey_max
+    assert ey_max < (0.5 * LANE_WIDTH if use_case == "corrective" else 0.5 * LANE_WIDTH + SHOULDER), ey_max

@@ -38,8 +38,9 @@ import gymnasium as gym
 import numpy as np
 
 import sharedenv  # noqa: F401  (registers the envs)
-from sharedenv.config import ConfigError, _check_range, _choice, _positive, load_toml
+from sharedenv.config import ConfigError, _check_range, _choice, _positive, from_mapping, load_toml
 from sharedenv.drivers.wrappers import OBS_SCALE, ReactionDelay, ScaledObservation
+from sharedenv.env import RewardConfig
 from sharedenv.scenario import ScenarioConfig, load_scenario
 
 __all__ = [
@@ -155,6 +156,9 @@ class TrainConfig:
     """Shipped scenario name or TOML path ("" = the use case's default scenario)."""
     scenario_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Nested scenario overrides (e.g. ``{duration = 20.0}``), validated by the scenario loader."""
+    reward: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Overrides of the env's driver reward weights (sharedenv.env.RewardConfig fields, e.g. ``{w_offroad = 0.1}``);
+    empty = the env's defaults."""
     arbitration: str = "manual"
     """Arbitration variant during training ("manual" = λ = 0, the surrogate steers alone)."""
     action_mode: str = "angle"
@@ -191,6 +195,12 @@ class TrainConfig:
         _check_range(self, "eval_every", 0, 100_000_000)
         _check_range(self, "eval_episodes", 1, 10_000)
         _check_range(self, "eval_seed", 0, 2**31 - 1)
+        self.reward_config()      # validate the reward and the scenario early (ConfigError naming the key)
+        self.scenario_config()
+
+    def reward_config(self) -> RewardConfig:
+        """The validated driver reward of this run."""
+        return from_mapping(RewardConfig, self.reward, where="TrainConfig.reward")
 
     def scenario_config(self) -> ScenarioConfig:
         """The validated scenario of this run."""
@@ -237,7 +247,8 @@ def load_config(path: str | Path | None = None, *, use_case: str = "corrective",
 def make_env(config: TrainConfig, scenario: ScenarioConfig | None = None) -> gym.Env[np.ndarray, np.ndarray]:
     """The surrogate's training env: the sharedenv env, the reaction delay, then the fixed scaling."""
     env = gym.make(ENV_IDS[config.use_case], arbitration=config.arbitration, action_mode=config.action_mode,
-                   scenario=scenario if scenario is not None else config.scenario_config())
+                   scenario=scenario if scenario is not None else config.scenario_config(),
+                   reward=config.reward_config())
     return ScaledObservation(ReactionDelay(env, config.reaction_time))
 
 
@@ -411,7 +422,7 @@ def metadata(result: TrainResult, command: str | None = None) -> dict[str, Any]:
     cfg = result.config
     return {
         "format": 1, "algo": cfg.algo, "use_case": cfg.use_case, "scenario": cfg.scenario or cfg.use_case,
-        "scenario_overrides": cfg.scenario_overrides, "arbitration": cfg.arbitration,
+        "scenario_overrides": cfg.scenario_overrides, "reward": cfg.reward, "arbitration": cfg.arbitration,
         "action_mode": cfg.action_mode, "reaction_time": cfg.reaction_time, "control_dt": 0.05,
         "obs_scale": [float(x) for x in OBS_SCALE], "seed": cfg.seed, "timesteps": cfg.timesteps,
         "n_envs": cfg.n_envs, "train_seconds": round(result.seconds, 1), "command": command,
