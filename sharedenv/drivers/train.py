@@ -29,7 +29,7 @@ import shlex
 import sys
 import time
 import zipfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -481,7 +481,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"sharedenv train: error: {exc}", file=sys.stderr)
         return 2
     out = args.out if args.out is not None else Path(f"{config.use_case}-{config.algo}.zip")
-    command = "sharedenv train " + " ".join(shlex.quote(a) for a in _argv_tail())
+    command = _command(args, out)
     result = train(config, out, progress=not args.no_progress, verbose=True, command=command)
     assert result.path is not None
     final = result.evaluations[-1] if result.evaluations else None
@@ -493,6 +493,13 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _argv_tail() -> Sequence[str]:
-    argv = sys.argv[1:]
-    return argv[argv.index("train") + 1:] if "train" in argv else argv
+def _command(args: argparse.Namespace, out: Path) -> str:
+    """The canonical command line of this run (the options given, in a fixed order)."""
+    parts = ["sharedenv", "train", args.use_case]
+    for flag, value in (("--algo", args.algo), ("--config", args.config), ("--timesteps", args.timesteps),
+                        ("--seed", args.seed), ("--n-envs", args.n_envs), ("--arbitration", args.arbitration),
+                        ("--reaction-time", args.reaction_time), ("--eval-every", args.eval_every),
+                        ("--out", out)):
+        if value is not None:
+            parts += [flag, str(value)]
+    return " ".join(shlex.quote(p) for p in parts)
