@@ -5,8 +5,9 @@
 The study: evasive, ``--drivers`` × ``--events`` × {baseline, shared}, ``--duration`` s episodes, each run
 into a fresh folder (nothing resumed). Measured, each as the wall time of ``run_study`` (reports included):
 
-* ``local-1``: in-process; ``local-2``: the ``spawn`` pool with 2 workers (pays the workers' start-up:
-  imports and env construction, ≈ 3-4 s each);
+* ``local-1 cold`` / ``warm``: in-process, the first run (builds the envs) and later runs (envs cached in
+  the process); ``local-2``: the ``spawn`` pool with 2 workers (a new pool per study: pays the workers'
+  start-up, imports and env construction, ≈ 3-4 s each, every time);
 * ``ray-2 cold``: a fresh local Ray instance with 2 CPUs, the study's first run (workers start, import,
   build envs); the ``ray.init`` time is reported separately;
 * ``ray-2 warm``: the same study again on the same instance (workers and their envs reused, as in a sweep,
@@ -63,11 +64,12 @@ def main() -> None:
         times.setdefault(name, []).append(seconds)
         digests.add(kpis)
 
+    record("local-1 cold", *_timed(_study(root / "r0", 1, args)))  # first run in this process: builds envs
     k = 0
     for _ in range(args.repeats):
-        for workers in (1, 2):
+        for name, workers in (("local-1 warm", 1), ("local-2", 2)):
             k += 1
-            record(f"local-{workers}", *_timed(_study(root / f"r{k}", workers, args)))
+            record(name, *_timed(_study(root / f"r{k}", workers, args)))
         backend = RayBackend(num_cpus=2, log_to_driver=False)
         t0 = time.perf_counter()
         backend.start(2)
@@ -91,7 +93,7 @@ def main() -> None:
     shutil.rmtree(root, ignore_errors=True)
     med = {name: statistics.median(v) for name, v in times.items()}
     rows = {name: {"seconds": med[name], "episodes_per_s": n / med[name]}
-            for name in ("local-1", "local-2", "ray-2 cold", "ray-2 warm")}
+            for name in ("local-1 cold", "local-1 warm", "local-2", "ray-2 cold", "ray-2 warm")}
     out = {"episodes": n, "duration_s": args.duration, "batch_size": default_batch_size(n, 2),
            "ray_init_s": med["ray.init"], "ray_task_round_trip_ms": 1e3 * med["task round trip"],
            "ray_overhead_per_episode_ms": 1e3 * med["task round trip"] / default_batch_size(n, 2),
@@ -102,9 +104,9 @@ def main() -> None:
         return
     print(f"study: evasive, {n} episodes of {args.duration:g} s; median of {args.repeats} run(s); "
           f"load average {out['load_average'][0]:.1f}")
-    print(f"{'backend':<12} {'run_study [s]':>14} {'episodes/s':>11}")
+    print(f"{'backend':<13} {'run_study [s]':>14} {'episodes/s':>11}")
     for name, r in rows.items():
-        print(f"{name:<12} {r['seconds']:>14.2f} {r['episodes_per_s']:>11.2f}")
+        print(f"{name:<13} {r['seconds']:>14.2f} {r['episodes_per_s']:>11.2f}")
     print(f"ray.init (local instance, 2 CPUs): {out['ray_init_s']:.1f} s; task round trip "
           f"{out['ray_task_round_trip_ms']:.2f} ms; batch size {out['batch_size']} -> "
           f"{out['ray_overhead_per_episode_ms']:.2f} ms per episode; an episode result is "

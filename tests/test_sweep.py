@@ -162,6 +162,7 @@ def swept(tmp_path_factory):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("sweep")
 def test_the_table_has_one_row_per_variant_with_the_expected_columns(swept):
     out, doc, _ = swept
     assert [r["row"] for r in doc["rows"]] == ["baseline", "fixed_0", "fixed_6"]
@@ -191,6 +192,7 @@ def test_the_table_has_one_row_per_variant_with_the_expected_columns(swept):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("sweep")  # shares the module fixture's sweep
 def test_a_rerun_resumes_every_study_and_writes_the_same_table(swept, tmp_path, capsys):
     out, doc, path = swept
     before = {n: (out / n).read_bytes() for n in ("sweep.json", "sweep.csv", "sweep.md")}
