@@ -1,7 +1,7 @@
 """Reference episodes: fixed-seed runs whose episode-log digests are stored and checked in CI.
 
 Seven short episodes (corrective with the fuzzy arbitration and manual, evasive with the rules and manual,
-one in torque mode, one ending in a crash), each driven by a scripted driver of the default population from a fixed seed
+one in torque mode), each driven by a scripted driver of the default population from a fixed seed
 (the study's episode loop, :func:`sharedenv.study.run_episode`). Their :meth:`EpisodeLog.digest` values (SHA-256
 over every reproducible log column and the meta, see ``sharedenv.episode_log``) are stored in
 ``tests/data/reference_episodes.json``; ``tests/test_reliability_reproducibility.py`` recomputes and compares
@@ -49,23 +49,23 @@ class ReferenceEpisode:
     seed: int
 
 
-# the drivers' overtake cue comes early and oncoming cars meet the ego soon after in fog, so the short corrective
-# runs contain overtakes, corrections, a near miss (manual) and a crash (terminated episode); the motorcycle
-# invades early in the evasive ones
+# the drivers' overtake cue comes early and oncoming cars meet the ego soon after (or later: _LATE) in fog, so
+# the short corrective runs exercise overtake attempts and the automation's corrections; the motorcycle invades
+# early in the evasive ones. Names say what is run, not the outcome (which may change with the model).
 _CORRECTIVE = {"duration": 15.0, "driver": {"overtake_time": [2.0, 3.0], "visibility": [80.0, 100.0]},
                "oncoming": {"first_meet": [6.0, 9.0]}}
-_CRASH = {**_CORRECTIVE, "oncoming": {"first_meet": [9.0, 12.0]}}
+_LATE = {**_CORRECTIVE, "oncoming": {"first_meet": [9.0, 12.0]}}
 _EVASIVE = {"duration": 8.0, "motorcycle": {"invasion_time": [1.5, 2.5]}}
 _C, _E = "sharedenv/Corrective-v0", "sharedenv/Evasive-v0"
 
 REFERENCE_EPISODES: tuple[ReferenceEpisode, ...] = (
-    ReferenceEpisode("corrective-fuzzy-overtake", _C, "fuzzy", "angle", _CORRECTIVE, "D5", 102),
-    ReferenceEpisode("corrective-fuzzy-correction", _C, "fuzzy", "angle", _CORRECTIVE, "D1", 101),
-    ReferenceEpisode("corrective-manual", _C, "manual", "angle", _CORRECTIVE, "D1", 101),
-    ReferenceEpisode("corrective-fuzzy-torque", _C, "fuzzy", "torque", _CORRECTIVE, "D5", 102),
-    ReferenceEpisode("corrective-fuzzy-crash", _C, "fuzzy", "angle", _CRASH, "D1", 101),
-    ReferenceEpisode("evasive-rules", _E, "rules", "angle", _EVASIVE, "D2", 201),
-    ReferenceEpisode("evasive-manual", _E, "manual", "angle", _EVASIVE, "D2", 201),
+    ReferenceEpisode("corrective-fuzzy-D5", _C, "fuzzy", "angle", _CORRECTIVE, "D5", 102),
+    ReferenceEpisode("corrective-fuzzy-D1", _C, "fuzzy", "angle", _CORRECTIVE, "D1", 101),
+    ReferenceEpisode("corrective-manual-D1", _C, "manual", "angle", _CORRECTIVE, "D1", 101),
+    ReferenceEpisode("corrective-fuzzy-torque-D5", _C, "fuzzy", "torque", _CORRECTIVE, "D5", 102),
+    ReferenceEpisode("corrective-fuzzy-late-D1", _C, "fuzzy", "angle", _LATE, "D1", 101),
+    ReferenceEpisode("evasive-rules-D2", _E, "rules", "angle", _EVASIVE, "D2", 201),
+    ReferenceEpisode("evasive-manual-D2", _E, "manual", "angle", _EVASIVE, "D2", 201),
 )
 """The reference runs (short: about 1,800 env steps in total, a few seconds)."""
 

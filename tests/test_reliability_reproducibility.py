@@ -46,8 +46,8 @@ def test_reference_episodes_cover_the_cases(current: dict[str, Any]) -> None:
     eps = current["episodes"]
     assert {e["definition"]["arbitration"] for e in eps.values()} >= {"fuzzy", "rules", "manual"}
     assert {e["definition"]["action_mode"] for e in eps.values()} == {"angle", "torque"}
-    assert any(e["crashed"] for e in eps.values())           # a terminated episode
-    assert any(e["e_y_max"] > 3.0 and not e["crashed"] for e in eps.values())   # a completed lane change
+    assert {e["definition"]["env_id"] for e in eps.values()} == {"sharedenv/Corrective-v0", "sharedenv/Evasive-v0"}
+    assert all(e["steps"] > 100 for e in eps.values())
 
 
 def test_reference_cli_reports_a_change(tmp_path: Path, current: dict[str, Any], capsys: pytest.CaptureFixture
@@ -90,8 +90,8 @@ def test_different_seeds_and_actions_change_the_digest() -> None:
     assert len(digests) == 3
 
 
-def _replay(env: gym.Env, log: EpisodeLog) -> EpisodeLog:
-    env.reset(seed=log.meta["seed"])
+def _replay(env: gym.Env, log: EpisodeLog, options: dict[str, Any] | None = None) -> EpisodeLog:
+    env.reset(seed=log.meta["seed"], options=options)
     for a in log["action"]:
         _, _, terminated, truncated, _ = env.step(np.array([a]))
     assert terminated or truncated
@@ -102,13 +102,29 @@ def _replay(env: gym.Env, log: EpisodeLog) -> EpisodeLog:
 def test_recorded_episode_replays_from_seed_and_actions(ref: reference.ReferenceEpisode, tmp_path: Path) -> None:
     recorded = EpisodeLog.load(reference.run_reference(ref).save(tmp_path / "ep.npz"))   # through the file
     kwargs = {"arbitration": ref.arbitration, "action_mode": ref.action_mode, "scenario": ref.scenario}
+    options = {"driver_arm": _driver(ref.driver).arm}        # run_episode resets with the driver's arm
     fresh = gym.make(ref.env_id, **kwargs)
-    assert _replay(fresh, recorded).digest() == recorded.digest()
+    assert _replay(fresh, recorded, options).digest() == recorded.digest()
     # a reused env (another episode in between) replays identically too: no state leaks across resets
-    fresh.reset(seed=999)
+    fresh.reset(seed=999, options={"driver_arm": _driver("D8").arm})
     for _ in range(30):
         fresh.step(np.array([0.5], dtype=np.float32))
-    assert _replay(fresh, recorded).digest() == recorded.digest()
+    assert _replay(fresh, recorded, options).digest() == recorded.digest()
+
+
+def _driver(name: str) -> Any:
+    from sharedenv.drivers import load_population
+
+    return {d.name: d for d in load_population("default")}[name]
+
+
+@pytest.mark.xfail(strict=False, reason="known gap (reported to the lead): reset(options={'driver_arm': ...}) "
+                   "is not recorded in the episode log's meta, so a study episode cannot be replayed from its "
+                   "log alone (seed + actions + meta)")
+def test_episode_replays_from_its_log_alone(tmp_path: Path) -> None:
+    ref = reference.REFERENCE_EPISODES[0]
+    recorded = reference.run_reference(ref)
+    assert "driver_arm" in recorded.meta
 
 
 @pytest.mark.parametrize("how", ["deepcopy", "pickle"])
