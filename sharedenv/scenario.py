@@ -433,9 +433,11 @@ def _nominal_ego(config: ScenarioConfig, ego_s0: float, v0: float, truck_s0: flo
                  truck_length: float, ego_length: float, t_end: float, dt: float = 0.05) -> np.ndarray:
     """Nominal ego arc length at times 0, dt, ... t_end (ACC in its lane behind a constant-speed truck)."""
     n = int(math.ceil(t_end / dt)) + 1
+    acc = config.acc
+    if not config.truck.enabled and acc_acceleration(v0, acc.set_speed, math.inf, 0.0, acc) == 0.0:
+        return ego_s0 + v0 * dt * np.arange(n)      # cruising at the set speed: the loop below, in closed form
     out = np.empty(n)
     s, v = ego_s0, v0
-    acc = config.acc
     for k in range(n):
         out[k] = s
         gap = (truck_s0 + v_truck * k * dt - s - 0.5 * (truck_length + ego_length)
