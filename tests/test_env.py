@@ -250,3 +250,20 @@ def test_reset_option_driver_arm_changes_the_arm_model() -> None:
         env.reset(seed=0, options={"arm": stiff})
     with pytest.raises(TypeError, match="ArmParams"):
         env.reset(seed=0, options={"driver_arm": {"K_arm": 3.0}})
+
+
+def test_record_video_writes_an_mp4(tmp_path) -> None:
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    env = gym.make("sharedenv/Evasive-v0", render_mode="rgb_array", arbitration="manual",
+                   scenario={"duration": 2.0})
+    env = RecordVideo(env, str(tmp_path), episode_trigger=lambda i: True, disable_logger=True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(ZERO)
+        done = term or trunc
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
