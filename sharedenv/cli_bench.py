@@ -49,7 +49,8 @@ def run(steps: int = 1000, repeats: int = 3) -> dict[str, Any]:
     for key, rates in samples.items():
         rate = statistics.median(rates)
         out[key] = {"steps_per_s": round(rate, 1), "real_time_factor": round(rate * 0.05, 1)}
-    out["nmpc_backend"] = next(iter(envs.values())).unwrapped.nmpc.backend
+    first: Any = next(iter(envs.values())).unwrapped
+    out["nmpc_backend"] = first.nmpc.backend
     return out
 
 

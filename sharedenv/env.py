@@ -139,7 +139,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
     - v0: initial release.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
     CORRIDOR_MARGIN: ClassVar[float] = 0.3
     """Lateral clearance kept to a vehicle being passed by the NMPC's lower e_y bound [m]."""
     use_case: ClassVar[str] = "corrective"
@@ -452,7 +452,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episode_log.append_values((
             self._t, self._s, self._e_y, self._e_psi, float(st[IVX]), float(st[IVY]), float(st[IR]),
             float(st[ITHETA]), float(st[IOMEGA]), lam, t_end, (t_end - t_start) / self._dt, self._torque_motor,
-            self._torque_driver, float(MODE_CODES[decision.mode]), self._upper_min(decision.ey_upper), float(status), solve_ms,
+            self._torque_driver, float(MODE_CODES[decision.mode]), self._upper_min(decision.ey_upper),
+            float(status), solve_ms,
             w.lead_gap, w.lead_speed, w.oncoming_gap, w.oncoming_closing_speed, w.oncoming_visible, w.ttc,
             w.ttc_oncoming, w.dtc, w.dtc_oncoming, w.dtc_moto, w.dtc_lead, w.moto_e_y, float(w.crashed),
             float(w.off_road), float(w.road_departure), a, reward,

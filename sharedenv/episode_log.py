@@ -150,7 +150,8 @@ class EpisodeLog:
         tmp = path.with_name(path.name + ".tmp")
         try:
             with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, meta=np.array(json.dumps(self.meta, sort_keys=True)), **self.columns)
+                arrays: dict[str, Any] = {"meta": np.array(json.dumps(self.meta, sort_keys=True)), **self.columns}
+                np.savez_compressed(fh, **arrays)
             tmp.replace(path)
         except BaseException:       # e.g. Ctrl-C mid-write: leave no partial file behind
             tmp.unlink(missing_ok=True)
