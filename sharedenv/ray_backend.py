@@ -23,17 +23,38 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from sharedenv.study import Backend, Batch, EpisodeResult, code_digest, run_batch
+from sharedenv.study import Backend, Batch, EpisodeResult, StudyConfigError, code_digest, run_batch
 
-__all__ = ["RayBackend", "FAULTS", "default_batch_size", "select_backend"]
+__all__ = ["RayBackend", "RayAddressError", "FAULTS", "default_batch_size", "select_backend"]
 
 FAULTS = ("exit", "raise")
 """Fault injection (tests): "exit" kills the worker process (``os._exit``), "raise" raises in the task."""
+
+
+class RayAddressError(StudyConfigError):
+    """No Ray cluster at ``--address`` (the study CLI reports it as an error of that argument, exit code 2)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("--address", message)
+        self.args = (f"--address: {message}",)
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast (``ray.init`` retries for minutes) when nothing listens at a ``[ray://]HOST:PORT`` address."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise RayAddressError(f"{address!r}; expected 'auto', 'HOST:PORT' or 'ray://HOST:PORT'")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise RayAddressError(f"{address}: no Ray cluster answers ({exc}); start one with "
+                              "`ray start --head --port=6379` or check the address") from None
 
 
 class InjectedFault(RuntimeError):
@@ -75,6 +96,9 @@ class RayBackend:
             socket paths must stay short).
         log_to_driver: forward the workers' stdout/stderr to this process.
         fault, fault_dir: fault injection for tests (see :data:`FAULTS`).
+
+    If Ray is already initialised in this process, that connection is used (``address`` and ``num_cpus`` are
+    then ignored) and left open by :meth:`close`.
     """
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, max_retries: int = 3,
@@ -100,7 +124,11 @@ class RayBackend:
     # -------------------------------------------------------------------------------------------- lifecycle
 
     def start(self, workers: int = 2) -> None:
-        """Connect to the cluster, or start the local instance (once; ``workers`` CPUs by default)."""
+        """Connect to the cluster, or start the local instance (once; ``workers`` CPUs by default).
+
+        Raises:
+            RayAddressError: no cluster at ``address``.
+        """
         import ray
 
         if self._task is not None:
@@ -111,7 +139,12 @@ class RayBackend:
                 ray.init(address="local", num_cpus=self.num_cpus or max(1, workers), include_dashboard=False,
                          log_to_driver=self.log_to_driver, _temp_dir=temp, configure_logging=False)
             else:
-                ray.init(address=self.address, log_to_driver=self.log_to_driver, configure_logging=False)
+                if self.address != "auto":
+                    _check_reachable(self.address)
+                try:
+                    ray.init(address=self.address, log_to_driver=self.log_to_driver, configure_logging=False)
+                except ConnectionError as exc:
+                    raise RayAddressError(f"{self.address}: {exc}") from None
             self._started = True
         remote = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=True)
         self._task = remote(_run_batch_task)

@@ -517,6 +517,8 @@ def _sweep_cli(args: argparse.Namespace) -> int:
             run_sweep(config, out, args.workers, be, size, progress=not args.no_progress)
     except SweepError as exc:  # a scenario or population file changed since validation
         parser.error(str(exc))
+    except StudyConfigError as exc:  # RayAddressError: nothing at --address
+        parser.error(f"argument {exc.field}: {exc.detail}")
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are kept under {out}/studies; rerun to resume",
               file=sys.stderr)

@@ -129,6 +129,21 @@ def test_missing_file_and_cli_error_exit_2(tmp_path, capsys):
     assert "--address: needs --backend ray" in capsys.readouterr().err
 
 
+def test_an_unreachable_ray_address_fails_fast_naming_the_argument(tmp_path, capsys):
+    pytest.importorskip("ray")
+    path = write(tmp_path, SMALL)
+    for argv in (["sweep", str(path)], ["study", "evasive"]):
+        with pytest.raises(SystemExit) as exc:  # nothing listens on port 1: refused before ray.init
+            main(argv + ["--backend", "ray", "--address", "127.0.0.1:1", "--out", str(tmp_path / "o")])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "argument --address: 127.0.0.1:1: no Ray cluster answers" in err, err
+    with pytest.raises(SystemExit):
+        main(["study", "evasive", "--backend", "ray", "--address", "nonsense", "--out", str(tmp_path / "o")])
+    assert "expected 'auto', 'HOST:PORT' or 'ray://HOST:PORT'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 # ------------------------------------------------------------------------------------------------ statistics
 
 def test_wilson_interval_against_hand_computed_values():
