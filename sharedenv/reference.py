@@ -13,8 +13,10 @@ Usage::
     python -m sharedenv.reference --update   # rewrite the stored digests (behaviour changed on purpose)
     python -m sharedenv.reference --print    # print the digests as JSON (used by the cross-process test)
 
-When behaviour changes on purpose, update the digests *and* bump ``sharedenv.env.ENV_VERSION`` (and the
-registered ids) so that old results are not mixed with new ones.
+Digests are bit-identical for the same NMPC backend ("compiled", the default when gcc or the cache is
+available, or "casadi"; they agree to ~1e-14 but not bit for bit): the file records the backend and a check on
+the other backend reports "not comparable". When behaviour changes on purpose, update the digests *and* bump
+``sharedenv.env.ENV_VERSION`` (and the registered ids) so that old results are not mixed with new ones.
 """
 
 from __future__ import annotations
@@ -70,8 +72,9 @@ REFERENCE_EPISODES: tuple[ReferenceEpisode, ...] = (
 """The reference runs (short: about 1,800 env steps in total, a few seconds)."""
 
 
-def run_reference(ref: ReferenceEpisode) -> Any:
-    """Run one reference episode in a fresh env; return its :class:`~sharedenv.episode_log.EpisodeLog`."""
+def run_reference(ref: ReferenceEpisode) -> tuple[Any, str]:
+    """Run one reference episode in a fresh env; return its :class:`~sharedenv.episode_log.EpisodeLog` and the
+    NMPC backend used ("compiled" or "casadi": they agree to ~1e-14, so digests are per backend)."""
     import gymnasium as gym
 
     import sharedenv  # noqa: F401  (registers the envs)
@@ -81,7 +84,9 @@ def run_reference(ref: ReferenceEpisode) -> Any:
     drivers = {d.name: d for d in load_population("default")}
     env = gym.make(ref.env_id, arbitration=ref.arbitration, action_mode=ref.action_mode, scenario=ref.scenario)
     try:
-        return run_episode(env, drivers[ref.driver], ref.seed)
+        log = run_episode(env, drivers[ref.driver], ref.seed)
+        base: Any = env.unwrapped
+        return log, str(base.nmpc.backend)
     finally:
         env.close()
 
@@ -99,10 +104,13 @@ def compute_digests(refs: Sequence[ReferenceEpisode] = REFERENCE_EPISODES) -> di
     from sharedenv.env import ENV_VERSION
 
     episodes = {}
+    backends = set()
     for ref in refs:
-        log = run_reference(ref)
+        log, backend = run_reference(ref)
+        backends.add(backend)
         episodes[ref.name] = {"definition": dataclasses.asdict(ref), "digest": log.digest(), **_summary(log)}
-    return {"format": _FORMAT, "env_version": ENV_VERSION, "episodes": episodes}
+    return {"format": _FORMAT, "env_version": ENV_VERSION, "nmpc_backend": "+".join(sorted(backends)),
+            "episodes": episodes}
 
 
 def load_reference(path: str | Path = DEFAULT_FILE) -> dict[str, Any]:
@@ -121,6 +129,9 @@ def load_reference(path: str | Path = DEFAULT_FILE) -> dict[str, Any]:
 def compare(stored: dict[str, Any], current: dict[str, Any]) -> list[str]:
     """Human-readable differences between two reference documents (empty: identical behaviour)."""
     problems = []
+    if stored.get("nmpc_backend") != current["nmpc_backend"]:
+        return [f"nmpc_backend: stored {stored.get('nmpc_backend')!r}, here {current['nmpc_backend']!r}: digests "
+                "are bit-identical only for the same NMPC backend (the two agree to ~1e-14); not comparable"]
     if stored.get("env_version") != current["env_version"]:
         problems.append(f"env_version: stored {stored.get('env_version')!r}, code {current['env_version']!r} "
                         "(update the digests after bumping ENV_VERSION)")

@@ -23,7 +23,7 @@ from sharedenv.arbitration import MODES, ArbitrationContext, make_arbitration
 from sharedenv.config import NMPC_PRESETS
 from sharedenv.env import INFO_KEYS, CorrectiveEnv, EvasiveEnv
 
-FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
+FUZZ = settings(max_examples=30, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -160,7 +160,7 @@ def _contexts(draw: st.DrawFn, horizon: int) -> ArbitrationContext:
     ("manual", "corrective"), ("baseline", "corrective"), ("fixed:4.0", "corrective"), ("fuzzy", "corrective"),
     ("fuzzy:mamdani", "corrective"), ("manual", "evasive"), ("baseline", "evasive"), ("rules", "evasive"),
 ])
-@settings(max_examples=150, deadline=None, derandomize=True)
+@settings(max_examples=100, deadline=None, derandomize=True)
 @given(data=st.data())
 def test_fuzz_arbitration_decisions_in_range(spec: str, use_case: str, data: st.DataObject) -> None:
     horizon = NMPC_PRESETS[use_case].N

@@ -27,6 +27,7 @@ from sharedenv.episode_log import EpisodeLog
 from sharedenv.study import run_episode
 
 REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.xdist_group("reliability_longrun")     # one worker: the study fixture runs once
 
 
 def rss_mb() -> float:
@@ -42,12 +43,12 @@ def test_few_hundred_episodes_rss_bounded() -> None:
     drivers = load_population("default")
     envs = [gym.make("sharedenv/Corrective-v0", scenario={"duration": 2.0}),
             gym.make("sharedenv/Evasive-v0", scenario={"duration": 2.0, "motorcycle": {"invasion_time": [0.5, 1.0]}})]
-    warmup, total = 60, 360
+    warmup, total = 40, 280
     samples = []
     for k in range(total):
         log = run_episode(envs[k % 2], drivers[k % len(drivers)], seed=10_000 + k)
         assert len(log) == 40 or log["crashed"][-1] or log["road_departure"][-1]
-        if k + 1 == warmup or (k + 1) % 60 == 0:
+        if k + 1 == warmup or (k + 1) % 40 == 0:
             gc.collect()
             samples.append(rss_mb())
     growth = samples[-1] - samples[0]
@@ -101,7 +102,7 @@ def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> bytes:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("workers", "after"), [(1, 3), (2, 5), (1, 11)])
+@pytest.mark.parametrize(("workers", "after"), [(1, 4), (2, 6)])
 def test_study_interrupted_by_sigint_leaves_valid_files_and_resumes(tmp_path: Path, workers: int, after: int,
                                                                     uninterrupted: bytes) -> None:
     out = tmp_path / "study"

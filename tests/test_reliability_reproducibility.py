@@ -37,6 +37,9 @@ def current() -> dict[str, Any]:
 
 def test_reference_digests_match_the_stored_ones(current: dict[str, Any]) -> None:
     stored = reference.load_reference(reference.DEFAULT_FILE)
+    if stored.get("nmpc_backend") != current["nmpc_backend"]:
+        pytest.skip(f"stored digests are for the {stored.get('nmpc_backend')!r} NMPC backend, this machine "
+                    f"uses {current['nmpc_backend']!r} (digests are bit-identical per backend only)")
     assert stored["env_version"] == ENV_VERSION, reference.UPDATE_HINT
     problems = reference.compare(stored, current)
     assert not problems, "\n".join(problems) + "\n" + reference.UPDATE_HINT
@@ -64,6 +67,22 @@ def test_reference_cli_reports_a_change(tmp_path: Path, current: dict[str, Any],
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(ValueError, match="bad.json"):
         reference.load_reference(tmp_path / "bad.json")
+
+
+def test_nmpc_backends_agree_to_rounding() -> None:
+    """The compiled and the uncompiled NMPC backends give the same episode up to floating-point rounding (their
+    digests differ, which is why the reference file records the backend)."""
+    ref = reference.REFERENCE_EPISODES[-2]          # evasive, rules: λ up to 12 N·m, the NMPC works hard
+    logs = []
+    for backend in ("casadi", "auto"):
+        env = gym.make(ref.env_id, arbitration=ref.arbitration, action_mode=ref.action_mode,
+                       scenario=ref.scenario, nmpc_backend=backend)
+        from sharedenv.study import run_episode
+
+        logs.append(run_episode(env, _driver(ref.driver), ref.seed))
+    assert len(logs[0]) == len(logs[1])
+    for k in ("torque_mpc", "torque_motor", "e_y", "yaw_rate", "steering_angle", "authority"):
+        np.testing.assert_allclose(logs[0][k], logs[1][k], rtol=0, atol=1e-9, err_msg=k)
 
 
 def test_same_seed_bit_identical_in_a_separate_process(current: dict[str, Any]) -> None:
@@ -100,7 +119,7 @@ def _replay(env: gym.Env, log: EpisodeLog, options: dict[str, Any] | None = None
 
 @pytest.mark.parametrize("ref", reference.REFERENCE_EPISODES[::2], ids=lambda r: r.name)
 def test_recorded_episode_replays_from_seed_and_actions(ref: reference.ReferenceEpisode, tmp_path: Path) -> None:
-    recorded = EpisodeLog.load(reference.run_reference(ref).save(tmp_path / "ep.npz"))   # through the file
+    recorded = EpisodeLog.load(reference.run_reference(ref)[0].save(tmp_path / "ep.npz"))   # through the file
     kwargs = {"arbitration": ref.arbitration, "action_mode": ref.action_mode, "scenario": ref.scenario}
     options = {"driver_arm": _driver(ref.driver).arm}        # run_episode resets with the driver's arm
     fresh = gym.make(ref.env_id, **kwargs)
@@ -123,7 +142,7 @@ def _driver(name: str) -> Any:
                    "log alone (seed + actions + meta)")
 def test_episode_replays_from_its_log_alone(tmp_path: Path) -> None:
     ref = reference.REFERENCE_EPISODES[0]
-    recorded = reference.run_reference(ref)
+    recorded, _ = reference.run_reference(ref)
     assert "driver_arm" in recorded.meta
 
 
