@@ -38,7 +38,7 @@ FAULTS = ("exit", "raise")
 
 
 class RayAddressError(StudyConfigError):
-    """No Ray cluster at ``--address`` (the study CLI reports it as an error of that argument, exit code 2)."""
+    """No Ray cluster at ``--address`` (the CLIs report it as an error of that argument, exit code 2)."""
 
     def __init__(self, message: str) -> None:
         super().__init__("--address", message)
@@ -46,7 +46,7 @@ class RayAddressError(StudyConfigError):
 
 
 def _check_reachable(address: str, timeout: float = 5.0) -> None:
-    """Fail fast (``ray.init`` retries for minutes) when nothing listens at a ``[ray://]HOST:PORT`` address."""
+    """Fail fast (``ray.init`` retries for minutes) when nothing listens at ``[ray://]HOST:PORT``."""
     host, _, port = address.removeprefix("ray://").rpartition(":")
     if not host or not port.isdigit():
         raise RayAddressError(f"{address!r}; expected 'auto', 'HOST:PORT' or 'ray://HOST:PORT'")

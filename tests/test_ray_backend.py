@@ -21,7 +21,7 @@ from sharedenv.cli import main  # noqa: E402
 from sharedenv.ray_backend import RayBackend, default_batch_size, select_backend  # noqa: E402
 from sharedenv.study import StudyConfig, run_study  # noqa: E402
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # one Ray instance per test process (loadgroup)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # one Ray instance (loadgroup)
 
 
 def small(out: Path, workers: int = 1) -> StudyConfig:
