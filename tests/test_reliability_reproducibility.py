@@ -187,3 +187,17 @@ def test_study_logs_bit_identical_across_workers(tmp_path: Path, capsys: pytest.
     two = _study(tmp_path / "w2", 2)
     assert len(one) == 8 and one == two
     assert (tmp_path / "w1" / "kpis.json").read_bytes() == (tmp_path / "w2" / "kpis.json").read_bytes()
+
+
+@pytest.mark.slow
+def test_trace_episode_log_reproducible(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from sharedenv.cli import main
+
+    digests = []
+    for k in range(2):
+        log = tmp_path / f"trace{k}.npz"
+        rc = main(["trace", "evasive", "--driver", "D3", "--seed", "5", "--set", "duration=4.0",
+                   "--out", str(tmp_path / f"trace{k}.png"), "--log", str(log)])
+        assert rc == 0
+        digests.append(EpisodeLog.load(log).digest())
+    assert digests[0] == digests[1]
