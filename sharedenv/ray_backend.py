@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import socket
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -119,6 +120,7 @@ class RayBackend:
         self.fault = fault
         self.fault_dir = fault_dir
         self._started = False
+        self._own_temp: str | None = None
         self._task: Any = None
 
     # -------------------------------------------------------------------------------------------- lifecycle
@@ -136,6 +138,7 @@ class RayBackend:
         if not ray.is_initialized():
             if self.address is None:
                 temp = self.temp_dir or tempfile.mkdtemp(prefix="se_ray_")
+                self._own_temp = None if self.temp_dir else temp
                 ray.init(address="local", num_cpus=self.num_cpus or max(1, workers), include_dashboard=False,
                          log_to_driver=self.log_to_driver, _temp_dir=temp, configure_logging=False)
             else:
@@ -161,6 +164,9 @@ class RayBackend:
 
         if self._started and ray.is_initialized():
             ray.shutdown()
+        if self._own_temp is not None:  # the session folder this backend created (logs of the instance)
+            shutil.rmtree(self._own_temp, ignore_errors=True)
+            self._own_temp = None
         self._started = False
         self._task = None
 
