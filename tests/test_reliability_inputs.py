@@ -8,6 +8,7 @@ shipped subcommand (argparse-style message, exit code 2).
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 import json
 import zipfile
@@ -19,7 +20,7 @@ import numpy as np
 import pytest
 
 import sharedenv  # noqa: F401  (registers the envs)
-from sharedenv.cli import SUBCOMMANDS, build_parser, main
+from sharedenv.cli import SUBCOMMANDS, main
 from sharedenv.config import ConfigError
 from sharedenv.drivers.population import load_population
 from sharedenv.env import CorrectiveEnv
@@ -445,15 +446,35 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["train", "corrective", "--n-envs", "0"], "n_envs = 0"),
     (["questionnaire"], "required: responses"),
     (["questionnaire", "/nonexistent/responses.csv"], "/nonexistent/responses.csv"),
+    (["sweep"], "required: SWEEP.toml"),
+    (["sweep", "/nonexistent/sweep.toml"], "/nonexistent/sweep.toml: file not found"),
+    (["sweep", "{bad}"], "invalid TOML"),
+    (["sweep", "{unknown}"], "foo"),
+    (["sweep", "{empty}"], "use_case"),
+    (["sweep", "x.toml", "--backend", "spark"], "--backend: invalid choice: 'spark'"),
+    (["sweep", "x.toml", "--workers", "0"], "--workers: 0"),
+    (["sweep", "x.toml", "--batch-size", "-1"], "--batch-size: -1"),
+    (["bench", "--steps", "0"], "--steps"),
+    (["bench", "--steps", "x"], "--steps"),
+    (["bench", "--repeats", "0"], "--repeats"),
+    (["bench", "--bogus"], "unrecognized arguments: --bogus"),
 ]
+SWEEP_FILES = {"bad": "[[x\n", "unknown": "foo = 1\n", "empty": ""}
 
 
 @pytest.mark.parametrize(("argv", "named"), CLI_CASES, ids=[" ".join(a) or "<none>" for a, _ in CLI_CASES])
 def test_cli_bad_arguments_exit_2(argv: list[str], named: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
                                   ) -> None:
+    if argv and argv[0] in SUBCOMMANDS:
+        entry = SUBCOMMANDS[argv[0]]
+        if importlib.util.find_spec(entry[0] if isinstance(entry, tuple) else entry) is None:
+            pytest.skip(f"subcommand {argv[0]} not shipped in this build")
+    inputs = tmp_path.parent / f"{tmp_path.name}-inputs"
+    inputs.mkdir()
+    for name, text in SWEEP_FILES.items():
+        (inputs / f"{name}.toml").write_text(text)
+    argv = [a.format(**{n: inputs / f"{n}.toml" for n in SWEEP_FILES}) if a.startswith("{") else a for a in argv]
     monkeypatch.chdir(tmp_path)      # nothing may be written, but if it were, not into the repo
-    if argv and argv[0] in SUBCOMMANDS and argv[0] not in build_parser()._subparsers._group_actions[0].choices:
-        pytest.skip(f"subcommand {argv[0]} not shipped in this build")
     rc, err = _run_cli(argv)
     assert rc == 2, err
     assert "error" in err
