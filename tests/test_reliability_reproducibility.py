@@ -85,6 +85,23 @@ def test_nmpc_backends_agree_to_rounding() -> None:
         np.testing.assert_allclose(logs[0][k], logs[1][k], rtol=0, atol=1e-9, err_msg=k)
 
 
+def test_reference_command_exit_codes(tmp_path: Path, current: dict[str, Any], monkeypatch: pytest.MonkeyPatch,
+                                     capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setattr(reference, "compute_digests", lambda: json.loads(json.dumps(current)))
+    path = tmp_path / "ref.json"
+    assert reference.main(["--update", "--file", str(path)]) == 0
+    assert "ENV_VERSION" in capsys.readouterr().out                 # the update reminds to bump the version
+    assert reference.main(["--file", str(path)]) == 0
+    doc = json.loads(path.read_text())
+    name = sorted(doc["episodes"])[0]
+    doc["episodes"][name]["digest"] = "f" * 64
+    path.write_text(json.dumps(doc))
+    assert reference.main(["--file", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert name in err and "--update" in err and "ENV_VERSION" in err
+    assert reference.main(["--file", str(tmp_path / "missing.json")]) == 1
+
+
 def test_same_seed_bit_identical_in_a_separate_process(current: dict[str, Any]) -> None:
     env = dict(os.environ, PYTHONHASHSEED="12345")
     p = subprocess.run([sys.executable, "-m", "sharedenv.reference", "--print"], capture_output=True, text=True,
