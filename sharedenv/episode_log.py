@@ -68,6 +68,9 @@ MODE_CODES: dict[str, int] = {"assist": 0, "intervene": 1, "manual": 2, "evade":
 
 _NONREPRODUCIBLE = ("nmpc_ms",)
 
+_MAY_BE_INF = frozenset(k for k, doc in LOG_COLUMNS.items() if "inf" in doc) | {"dtc", "ey_upper_min"}
+"""Columns where ±inf is a legal value ("none" distances and TTCs, no bound); the others must be finite."""
+
 
 class LogFormatError(ValueError):
     """A recorded episode log is corrupt or has the wrong format; the message names the file and the problem."""
@@ -136,6 +139,8 @@ class EpisodeLog:
                 raise LogFormatError(f"{where}: column {k!r} has {len(a)} rows, expected {n}")
             if np.isnan(a).any():
                 raise LogFormatError(f"{where}: column {k!r} holds NaN at row {int(np.argmax(np.isnan(a)))}")
+            if k not in _MAY_BE_INF and np.isinf(a).any():
+                raise LogFormatError(f"{where}: column {k!r} holds inf at row {int(np.argmax(np.isinf(a)))}")
             arrays[k] = a.copy()
         log = cls(meta)
         log._arrays = arrays

@@ -22,6 +22,7 @@ import sharedenv  # noqa: F401  (registers the envs)
 from sharedenv.arbitration import MODES, ArbitrationContext, make_arbitration
 from sharedenv.config import NMPC_PRESETS
 from sharedenv.env import INFO_KEYS, CorrectiveEnv, EvasiveEnv
+from sharedenv.episode_log import EpisodeLog
 
 FUZZ = settings(max_examples=30, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -97,6 +98,7 @@ def _check_episode(env: gym.Env, actions: list[float], seed: int) -> None:
     if truncated:
         assert math.isclose(log["t"][-1], base.episode_spec.duration, abs_tol=0.05 + 1e-9)
     assert not np.isnan(np.column_stack(list(log.columns.values()))).any()
+    EpisodeLog.from_columns(log.columns, log.meta)      # every value is legal for its column (finite or "none")
     assert ep["nmpc_failures"] == int((log["nmpc_status"] > 0).sum())
 
 

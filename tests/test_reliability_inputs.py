@@ -291,6 +291,7 @@ def _corrupt_logs(good: Path, tmp: Path) -> list[tuple[Path, str]]:
         (_rewrite_npz(good, tmp / "nan.npz", change={"torque_mpc": np.r_[np.zeros(n - 1), np.nan]}),
          "'torque_mpc' holds NaN"),
         (_rewrite_npz(good, tmp / "2d.npz", change={"s": np.zeros((n, 2))}), "'s' must be 1-D"),
+        (_rewrite_npz(good, tmp / "inf.npz", change={"t": np.r_[np.zeros(n - 1), np.inf]}), "'t' holds inf"),
         (_rewrite_npz(good, tmp / "text.npz", change={"t": np.array(["a"] * n)}), "'t' must be numeric"),
     ]
     with zipfile.ZipFile(tmp / "pickled.npz", "w") as zf:     # an object array needs pickle: refused
@@ -303,6 +304,9 @@ def _corrupt_logs(good: Path, tmp: Path) -> list[tuple[Path, str]]:
 
 def test_corrupt_episode_logs(good_log: Path, tmp_path: Path) -> None:
     assert len(EpisodeLog.load(good_log)) == 10
+    with np.load(good_log) as data:      # inf is legal where the column means "none" (distances, TTC)
+        n = len(data["t"])
+    EpisodeLog.load(_rewrite_npz(good_log, tmp_path / "inf_ok.npz", change={"ttc": np.full(n, np.inf)}))
     for path, named in _corrupt_logs(good_log, tmp_path):
         with pytest.raises(LogFormatError) as err:
             EpisodeLog.load(path)
