@@ -558,3 +558,22 @@ def test_user_arbitration_authority_above_the_maximum() -> None:
     for _ in range(5):
         obs, *_ = e.step(np.array([0.2], dtype=np.float32))
         assert np.all(np.isfinite(obs))
+
+
+@pytest.mark.parametrize(("options", "exc", "named"), [
+    ({"bogus": 1}, ValueError, "bogus"),
+    ({"driver_arm": "stiff"}, TypeError, "driver_arm = 'stiff'"),
+    ({"driver_arm": {"K_arm": 1.0}}, TypeError, "driver_arm"),
+])
+def test_bad_reset_options(options: dict[str, Any], exc: type[Exception], named: str) -> None:
+    e = CorrectiveEnv(scenario=SHORT)
+    e.reset(seed=1)
+    with pytest.raises(exc) as err:
+        e.reset(seed=2, options=options)
+    assert named in str(err.value)
+    fresh = CorrectiveEnv(scenario=SHORT)          # a failed reset leaves nothing behind
+    for env in (e, fresh):
+        env.reset(seed=3)
+        for _ in range(5):
+            env.step(np.array([0.1], dtype=np.float32))
+    assert e.episode_log.digest() == fresh.episode_log.digest()
