@@ -29,6 +29,7 @@ from sharedenv.config import (
     PlantConfig,
     _check_range,
     from_mapping,
+    to_mapping,
 )
 from sharedenv.episode_log import LOG_COLUMNS, MODE_CODES, EpisodeLog
 from sharedenv.kpi import KpiConfig, episode_kpis
@@ -169,6 +170,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         acc = self.scenario_config.acc
         self._acc_overtake = dataclasses.replace(acc, a_max=acc.overtake_a_max)
         self.plant_config = plant if plant is not None else PlantConfig()
+        self._base_arm = self.plant_config.arm
         if isinstance(nmpc, str):
             if nmpc not in NMPC_PRESETS:
                 raise ValueError(f"nmpc = {nmpc!r}; allowed one of {sorted(NMPC_PRESETS)} or an NmpcConfig")
@@ -208,19 +210,20 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         """Start an episode; ``seed`` fixes the sampled event, the spaces' RNGs and so the whole episode.
 
         ``options={"driver_arm": ArmParams(...)}`` sets the driver's arm impedance (the "angle" action mode's
-        K_arm, B_arm, torque limit) from this episode on, e.g. per driver of a population.
+        K_arm, B_arm, torque limit) for this episode, e.g. per driver of a population (without it: the
+        constructor's). The arm and the NMPC backend are recorded in the log's meta.
         """
         super().reset(seed=seed)
         options = dict(options or {})
         arm = options.pop("driver_arm", None)
         if options:
             raise ValueError(f"reset: unknown option(s) {sorted(options)}; allowed: 'driver_arm' (ArmParams)")
-        if arm is not None:
-            if not isinstance(arm, ArmParams):
-                raise TypeError(f"reset option driver_arm = {arm!r}: expected sharedenv.config.ArmParams")
-            if arm != self.plant_config.arm:
-                self.plant_config = dataclasses.replace(self.plant_config, arm=arm)
-                self.plant = ExecutionLoop(self.plant_config)
+        if arm is not None and not isinstance(arm, ArmParams):
+            raise TypeError(f"reset option driver_arm = {arm!r}: expected sharedenv.config.ArmParams")
+        arm = arm if arm is not None else self._base_arm      # an option applies to this episode only
+        if arm != self.plant_config.arm:
+            self.plant_config = dataclasses.replace(self.plant_config, arm=arm)
+            self.plant = ExecutionLoop(self.plant_config)
         if seed is not None:
             self.action_space.seed(seed)
             self.observation_space.seed(seed)
@@ -249,6 +252,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             "env": f"sharedenv/{type(self).__name__.removesuffix('Env')}-{ENV_VERSION}",
             "use_case": self.use_case, "scenario": cfg.name, "arbitration": self.arbitration_name,
             "action_mode": self.action_mode, "seed": seed, "spec": spec.to_dict(),
+            "driver_arm": to_mapping(self.plant_config.arm), "nmpc_backend": self.nmpc.backend,
         })
         self._started = True
         info = self._info(0.0, self._mode, -1, 0.0, False)
@@ -275,7 +279,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
         # tactical level
         decision = self.arbitration.decide(self._context(e_y, e_y_rate, vx))
-        lam = float(decision.authority)
+        lam = min(float(decision.authority), self.nmpc_config.authority_max)  # a user λ above the max is clipped
         mode = decision.mode
 
         # operational level (skipped when there is nothing to command)

@@ -627,10 +627,10 @@ class SharedSteeringNMPC:
         p[L.p_eyl] = eyl
         if not (np.isfinite(p).all() and 0.0 <= lam and (eyl <= eyu).all()):
             return self._fallback(xa, lam, t0)
-        if self.solver == "rti":
-            sol = self._solve_rti(xa, lam)
-        else:
-            sol = self._solve_converged(xa, lam)
+        try:
+            sol = self._solve_rti(xa, lam) if self.solver == "rti" else self._solve_converged(xa, lam)
+        except Exception:  # noqa: BLE001 — a solver/kernel exception must never escape env.step: fall back
+            sol = None
         if sol is None:
             return self._fallback(xa, lam, t0)
         u_new, pred, iters = sol

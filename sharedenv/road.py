@@ -33,6 +33,9 @@ _BAND = 50.0
 """Half width of the band around the centre line where projections are trusted [m] (to_road picks pieces)."""
 
 
+_KAPPA_MIN = 1e-6
+"""Smallest non-zero curvature magnitude a segment may have [1/m] (radius 1000 km; 0 = straight)."""
+
 @dataclasses.dataclass(frozen=True)
 class RoadConfig:
     """Geometry of a two-way road with one lane per direction."""
@@ -65,6 +68,10 @@ class RoadConfig:
                 raise ConfigError(
                     f"RoadConfig.segments[{i}] curvature = {kappa!r} is out of range; allowed "
                     f"[{-kappa_max:.4g}, {kappa_max:.4g}] 1/m (radius ≥ 2 × the road half-extent)")
+            if 0.0 < abs(kappa) < _KAPPA_MIN:
+                raise ConfigError(
+                    f"RoadConfig.segments[{i}] curvature = {kappa!r} is out of range; allowed 0 (straight) or "
+                    f"|κ| ≥ {_KAPPA_MIN:g} 1/m (radius ≤ 1000 km: smaller curvatures overflow 1/κ)")
             if abs(kappa * seg_len) >= _TWO_PI:
                 raise ConfigError(
                     f"RoadConfig.segments[{i}] turns by {kappa * seg_len!r} rad; allowed (-2π, 2π)")

@@ -209,9 +209,6 @@ def test_compiled_kernel_failure_uses_the_fallback() -> None:
     _check_bounds(env)
 
 
-@pytest.mark.xfail(strict=False, raises=RuntimeError,
-                   reason="known gap (reported): an exception raised inside the QP solver propagates out of "
-                          "SharedSteeringNMPC.solve and env.step; the NMPC should catch it and fall back")
 def test_solver_exception_is_absorbed() -> None:
     env = _make(*CASES[1])
     qp, infos = _run_with_faults(env, "weave", seed=1, faults={10, 20}, mode="raise")

@@ -128,10 +128,13 @@ def test_fuzz_bang_bang_driver_hits_the_edge_cleanly(actions: list[float], seed:
     _check_episode(env, [math.copysign(1.0, a) if abs(a) > 0.2 else a for a in actions], seed)
 
 
-@pytest.mark.xfail(strict=False, reason="known gap (reported to the road owner): a subnormal curvature passes "
-                   "RoadConfig validation but 1/κ overflows to inf in road.py, giving NaN e_y / e_psi")
-def test_subnormal_curvature() -> None:
-    env = CorrectiveEnv(scenario={"duration": 0.5, "road": {"segments": [[20.0, 2.2e-311]]}})
+def test_subnormal_curvature_is_rejected_by_name() -> None:
+    """A tiny non-zero curvature would overflow 1/κ in the road geometry: validation refuses it, naming it."""
+    from sharedenv.config import ConfigError
+
+    with pytest.raises(ConfigError, match="curvature"):
+        CorrectiveEnv(scenario={"duration": 0.5, "road": {"segments": [[20.0, 2.2e-311]]}})
+    env = CorrectiveEnv(scenario={"duration": 0.5, "road": {"segments": [[20.0, 1e-6]]}})
     _check_episode(env, [0.0], 0)
 
 

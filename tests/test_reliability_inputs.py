@@ -549,9 +549,6 @@ def test_user_arbitration_not_implementing_the_protocol() -> None:
         CorrectiveEnv(arbitration=object())
 
 
-@pytest.mark.xfail(strict=False, reason="known gap (reported to the lead): a user arbitration's λ above "
-                   "NmpcConfig.authority_max is clipped by the NMPC but not by env.step for the execution level "
-                   "(damping b·sqrt((λ+1)/2)), giving non-finite states")
 def test_user_arbitration_authority_above_the_maximum() -> None:
     e = CorrectiveEnv(_Tampered(authority=1e6), scenario=SHORT)
     e.reset(seed=4)

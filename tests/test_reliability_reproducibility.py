@@ -154,9 +154,6 @@ def _driver(name: str) -> Any:
     return {d.name: d for d in load_population("default")}[name]
 
 
-@pytest.mark.xfail(strict=False, reason="known gap (reported to the lead): reset(options={'driver_arm': ...}) "
-                   "is not recorded in the episode log's meta, so a study episode cannot be replayed from its "
-                   "log alone (seed + actions + meta)")
 def test_episode_replays_from_its_log_alone(tmp_path: Path) -> None:
     ref = reference.REFERENCE_EPISODES[0]
     recorded, _ = reference.run_reference(ref)
