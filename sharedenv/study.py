@@ -40,6 +40,7 @@ import json
 import multiprocessing
 import os
 import re
+import signal
 import sys
 import time
 import tomllib
@@ -402,7 +403,7 @@ def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[Episo
             yield run_batch(b)
         return
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(batches)), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(batches)), mp_context=ctx, initializer=_ignore_sigint)
     try:
         pending = {pool.submit(run_batch, b) for b in batches}
         while pending:
@@ -417,11 +418,20 @@ def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[Episo
 
 def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    tmp.replace(path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        tmp.replace(path)
+    except BaseException:       # e.g. Ctrl-C mid-write: leave no partial file behind
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _ignore_sigint() -> None:
+    """Pool-worker initializer: Ctrl-C is the main process's to handle (it stops the pool), not the workers'."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _store(result: EpisodeResult, root: Path, fingerprint: str) -> None:
