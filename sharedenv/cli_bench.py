@@ -66,21 +66,13 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    from sharedenv.study import positive_int
+
     parser = subparsers.add_parser("bench", help="quick speed check (steps/s, real-time factor)",
                                    description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=_positive_int, default=1000, help="steps per run (default 1000)")
-    parser.add_argument("--repeats", type=_positive_int, default=3, help="interleaved runs (default 3)")
+    parser.add_argument("--steps", type=positive_int, default=1000, help="steps per run (default 1000)")
+    parser.add_argument("--repeats", type=positive_int, default=3, help="interleaved runs (default 3)")
     parser.add_argument("--json", action="store_true", help="print JSON")
     parser.set_defaults(func=_bench)
     return parser

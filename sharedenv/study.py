@@ -640,26 +640,23 @@ _FLAGS = {"use_case": "use_case", "drivers": "--population", "n_drivers": "--dri
           "out": "--out"}
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer ≥ 1."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} is not ≥ 1")
-    return v
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer ≥ ``minimum`` (argparse turns the error into its exit-code-2 message)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{v} is not ≥ {minimum}")
+        return v
+    return parse
 
 
-def nonnegative_int(text: str) -> int:
-    """argparse type: an integer ≥ 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{v} is not ≥ 0")
-    return v
+positive_int = _int_at_least(1)
+"""argparse type: an integer ≥ 1."""
+nonnegative_int = _int_at_least(0)
+"""argparse type: an integer ≥ 0."""
 
 
 def condition_list(text: str) -> tuple[str, ...]:
