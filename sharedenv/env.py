@@ -19,7 +19,16 @@ import numpy as np
 from gymnasium import spaces
 
 from sharedenv import observation as ob
-from sharedenv.arbitration import Arbitration, ArbitrationContext, ArbitrationDecision, make_arbitration
+from sharedenv.arbitration import (
+    Arbitration,
+    ArbitrationContext,
+    ArbitrationDecision,
+    BaselineArbitration,
+    FixedAuthority,
+    FuzzyArbitration,
+    ManualArbitration,
+    make_arbitration,
+)
 from sharedenv.config import (
     NMPC_PRESETS,
     ArmParams,
@@ -186,6 +195,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.driver_input = driver_input if driver_input is not None else DriverInputParams()
         self.arbitration_spec = arbitration if arbitration is not None else self.default_arbitration
         self.arbitration = make_arbitration(self.arbitration_spec, self.use_case, self.nmpc_config.N)
+        # the built-in variants other than the rules never read predicted trajectories: skip building them
+        self._uses_predictions = not isinstance(
+            self.arbitration, (ManualArbitration, FixedAuthority, BaselineArbitration, FuzzyArbitration))
         self.arbitration_name = (self.arbitration_spec if isinstance(self.arbitration_spec, str)
                                  else type(self.arbitration_spec).__name__)
         self.nmpc = SharedSteeringNMPC(self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
@@ -339,7 +351,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         dtc_onc = world.dtc_oncoming if world.dtc_oncoming <= sensor else _INF
         rel = world.oncoming_closing_speed if dtc_onc < _INF else 0.0
         n = self.nmpc_config.N
-        moto = world.motorcycle_prediction(n, self._dt)
+        moto = world.motorcycle_prediction(n, self._dt) if self._uses_predictions else None
         others = (moto,) if moto is not None else ()
         pred = None     # only rules that compare predictions need the ego's (skip the work otherwise)
         if others:
