@@ -11,7 +11,7 @@ import argparse
 import importlib
 import importlib.util
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 # subcommand name -> (module that implements it, one-line help). Only the chosen subcommand's module is imported,
 # so `sharedenv --help` stays fast.
@@ -24,6 +24,19 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "questionnaire": ("sharedenv.questionnaire", "score Van der Laan + ad-hoc questionnaires (CSV)"),
     "bench": ("sharedenv.cli_bench", "quick speed check (steps/s, real-time factor)"),
 }
+
+
+def int_at_least(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer ≥ ``minimum`` (argparse turns the error into its exit-code-2 message)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is not ≥ {minimum}")
+        return value
+    return parse
 
 
 def _available(module_name: str) -> bool:

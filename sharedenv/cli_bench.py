@@ -67,8 +67,9 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    from sharedenv.study import positive_int
+    from sharedenv.cli import int_at_least
 
+    positive_int = int_at_least(1)
     parser = subparsers.add_parser("bench", help="quick speed check (steps/s, real-time factor)",
                                    description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=positive_int, default=1000, help="steps per run (default 1000)")

@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from sharedenv.cli import int_at_least
 from sharedenv.config import ConfigError
 from sharedenv.drivers import DriverParams, ScriptedDriver, load_population
 from sharedenv.episode_log import EpisodeLog, LogFormatError
@@ -640,22 +641,9 @@ _FLAGS = {"use_case": "use_case", "drivers": "--population", "n_drivers": "--dri
           "out": "--out"}
 
 
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    """An argparse type: an integer ≥ ``minimum`` (argparse turns the error into its exit-code-2 message)."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"{v} is not ≥ {minimum}")
-        return v
-    return parse
-
-
-positive_int = _int_at_least(1)
+positive_int = int_at_least(1)
 """argparse type: an integer ≥ 1."""
-nonnegative_int = _int_at_least(0)
+nonnegative_int = int_at_least(0)
 """argparse type: an integer ≥ 0."""
 
 

@@ -31,6 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from sharedenv.cli import int_at_least
 from sharedenv.config import ConfigError, _check_range, _positive
 from sharedenv.drivers.base import BaseDriver
 from sharedenv.episode_log import MODE_CODES, EpisodeLog, LogFormatError
@@ -486,19 +487,6 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
-def _int_at_least(low: int) -> Callable[[str], int]:
-    """argparse type: an integer ≥ ``low``."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"{value} is not ≥ {low}")
-        return value
-    return parse
-
-
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sharedenv play corrective|evasive``."""
     p = subparsers.add_parser("play", help="drive a scenario yourself in real time (keyboard, gamepad)",
@@ -508,9 +496,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--arbitration", default=None, help="manual | baseline | fixed:4.0 | fuzzy | rules")
     p.add_argument("--action-mode", choices=("angle", "torque"), default="angle")
     p.add_argument("--scenario", default=None, help="scenario name or TOML path")
-    p.add_argument("--seed", type=_int_at_least(0), default=0)
+    p.add_argument("--seed", type=int_at_least(0), default=0)
     p.add_argument("--out", default=None, help="session log file (.npz); the episode log goes next to it")
-    p.add_argument("--max-steps", type=_int_at_least(1), default=None)
+    p.add_argument("--max-steps", type=int_at_least(1), default=None)
     p.add_argument("--axis", type=int, default=0, help="joystick axis")
     p.add_argument("--deadzone", type=float, default=0.05)
     p.add_argument("--gain", type=float, default=1.0)
