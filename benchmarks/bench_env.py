@@ -16,15 +16,14 @@ import argparse
 import json
 import os
 import statistics
-import time
 from typing import Any
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
 import gymnasium as gym
-import numpy as np
 
 import sharedenv  # noqa: F401
+from sharedenv.cli_bench import steps_per_second
 
 
 def _peer_env() -> gym.Env:
@@ -48,15 +47,7 @@ def _peer_env() -> gym.Env:
 
 
 def _run(env: gym.Env, steps: int, dt: float, seed: int) -> tuple[float, float]:
-    action = np.zeros(env.action_space.shape, dtype=np.float32)
-    env.reset(seed=seed)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        _, _, term, trunc, _ = env.step(action)
-        if term or trunc:
-            env.reset()
-    wall = time.perf_counter() - t0
-    rate = steps / wall
+    rate = steps_per_second(env, steps, seed)
     return rate, rate * dt
 
 

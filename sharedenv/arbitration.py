@@ -160,7 +160,11 @@ class ArbitrationDecision:
 
 @runtime_checkable
 class Arbitration(Protocol):
-    """What the env calls: ``reset()`` at episode start, ``decide(ctx)`` every control period."""
+    """What the env calls: ``reset()`` at episode start, ``decide(ctx)`` every control period.
+
+    An implementation may set a class attribute ``uses_predictions = False`` when it never reads
+    ``ctx.ego_prediction`` / ``ctx.others_prediction``; the env then skips building them (absent: True).
+    """
 
     def reset(self) -> None: ...
 
@@ -193,6 +197,9 @@ def _use_case_bounds(use_case: str) -> tuple[float, float]:
 class ManualArbitration:
     """No steering support: λ = 0 N·m, mode "manual", the use case's default bounds (Table 1)."""
 
+    uses_predictions = False
+    """Whether ``decide`` reads the predicted trajectories of the context."""
+
     def __init__(self, use_case: str = "corrective") -> None:
         self.ey_lower_value, self.ey_upper_value = _use_case_bounds(use_case)
 
@@ -206,6 +213,9 @@ class ManualArbitration:
 
 class FixedAuthority:
     """Constant authority λ = ``authority`` [N·m], mode "assist", the use case's default bounds (Table 1)."""
+
+    uses_predictions = False
+    """Whether ``decide`` reads the predicted trajectories of the context."""
 
     def __init__(self, authority: float = 4.0, use_case: str = "corrective") -> None:
         a = float(authority)
@@ -258,6 +268,9 @@ class BaselineArbitration:
     value, whatever the oncoming traffic.
     State: the yield flag (``reset`` clears it); bounds: the use case's defaults (Table 1).
     """
+
+    uses_predictions = False
+    """Whether ``decide`` reads the predicted trajectories of the context."""
 
     def __init__(self, config: BaselineConfig = BaselineConfig(), use_case: str = "corrective") -> None:
         self.config = config
@@ -629,6 +642,9 @@ class FuzzyArbitration:
     Inputs are the paper's three only: driver torque, closing speed and predictions are not used.
     """
 
+    uses_predictions = False
+    """Whether ``decide`` reads the predicted trajectories of the context."""
+
     def __init__(self, config: FuzzyConfig = FuzzyConfig()) -> None:
         self.config = config
         self._engine = _engine(config)
@@ -730,6 +746,9 @@ class RulesArbitration:
     user, or no ego prediction yet (before the first NMPC solve), means no risk: assistance (λ = 3 N·m, bounds
     [−1.5, 1.5] m), so the system returns to assistance as soon as the risk is gone. Stateless.
     """
+
+    uses_predictions = True
+    """Whether ``decide`` reads the predicted trajectories of the context."""
 
     def __init__(self, config: RulesConfig = RulesConfig()) -> None:
         self.config = config

@@ -16,10 +16,11 @@ from typing import Any
 ENV_IDS = {"corrective": ("sharedenv/Corrective-v0", "fuzzy"), "evasive": ("sharedenv/Evasive-v0", "rules")}
 
 
-def _rate(env: Any, steps: int, seed: int) -> float:
+def steps_per_second(env: Any, steps: int, seed: int) -> float:
+    """Wall-clock env steps per second over ``steps`` zero-action steps from ``reset(seed)`` (resets included)."""
     import numpy as np
 
-    action = np.zeros(1, dtype=np.float32)
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
     env.reset(seed=seed)
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -40,11 +41,11 @@ def run(steps: int = 1000, repeats: int = 3) -> dict[str, Any]:
         for arbitration in ("manual", paper):
             envs[f"{name}/{arbitration}"] = gym.make(env_id, arbitration=arbitration)
     for env in envs.values():
-        _rate(env, 40, 0)      # warm-up: numba, compiled NMPC
+        steps_per_second(env, 40, 0)      # warm-up: numba, compiled NMPC
     samples: dict[str, list[float]] = {k: [] for k in envs}
     for rep in range(repeats):
         for key, env in envs.items():
-            samples[key].append(_rate(env, steps, rep))
+            samples[key].append(steps_per_second(env, steps, rep))
     out: dict[str, Any] = {}
     for key, rates in samples.items():
         rate = statistics.median(rates)

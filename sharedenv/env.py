@@ -19,16 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sharedenv import observation as ob
-from sharedenv.arbitration import (
-    Arbitration,
-    ArbitrationContext,
-    ArbitrationDecision,
-    BaselineArbitration,
-    FixedAuthority,
-    FuzzyArbitration,
-    ManualArbitration,
-    make_arbitration,
-)
+from sharedenv.arbitration import Arbitration, ArbitrationContext, ArbitrationDecision, make_arbitration
 from sharedenv.config import (
     NMPC_PRESETS,
     ArmParams,
@@ -40,7 +31,7 @@ from sharedenv.config import (
     from_mapping,
     to_mapping,
 )
-from sharedenv.episode_log import LOG_COLUMNS, MODE_CODES, EpisodeLog
+from sharedenv.episode_log import MODE_CODES, EpisodeLog
 from sharedenv.kpi import KpiConfig, episode_kpis
 from sharedenv.nmpc import SharedSteeringNMPC
 from sharedenv.scenario import ScenarioConfig, World, acc_acceleration, load_scenario, sample_episode
@@ -195,9 +186,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.driver_input = driver_input if driver_input is not None else DriverInputParams()
         self.arbitration_spec = arbitration if arbitration is not None else self.default_arbitration
         self.arbitration = make_arbitration(self.arbitration_spec, self.use_case, self.nmpc_config.N)
-        # the built-in variants other than the rules never read predicted trajectories: skip building them
-        self._uses_predictions = not isinstance(
-            self.arbitration, (ManualArbitration, FixedAuthority, BaselineArbitration, FuzzyArbitration))
+        self._uses_predictions = bool(getattr(self.arbitration, "uses_predictions", True))
         self.arbitration_name = (self.arbitration_spec if isinstance(self.arbitration_spec, str)
                                  else type(self.arbitration_spec).__name__)
         self.nmpc = SharedSteeringNMPC(self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
@@ -540,5 +529,3 @@ class EvasiveEnv(SharedControlEnv):
     use_case = "evasive"
     default_arbitration = "rules"
 
-
-assert set(LOG_COLUMNS) >= {"authority", "torque_mpc", "mode"}
