@@ -184,6 +184,10 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.reward_config = reward if reward is not None else RewardConfig()
         self.kpi_config = kpi if kpi is not None else KpiConfig()
         self.driver_input = driver_input if driver_input is not None else DriverInputParams()
+        # action a ∈ [-1, 1] -> the execution level's driver input: torque [N·m] (mode 0) or angle θ* [rad] (1)
+        self._input_mode = 0 if action_mode == "torque" else 1
+        self._input_scale = (self.driver_input.torque_max if action_mode == "torque"
+                             else self.driver_input.angle_max)
         self.arbitration_spec = arbitration if arbitration is not None else self.default_arbitration
         self.arbitration = make_arbitration(self.arbitration_spec, self.use_case, self.nmpc_config.N)
         self._uses_predictions = bool(getattr(self.arbitration, "uses_predictions", True))
@@ -301,9 +305,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
         # execution level + plant: the effective bound never cuts a rate-limited ramp-down (see nmpc docs)
         lam_eff = max(lam, abs(t_start), abs(t_end))
-        di = self.driver_input
-        drv = a * di.torque_max if self.action_mode == "torque" else a * di.angle_max
-        tm, td, _tsat = self.plant.advance(t_start, t_end, lam_eff, drv, 0 if self.action_mode == "torque" else 1,
+        tm, td, _tsat = self.plant.advance(t_start, t_end, lam_eff, a * self._input_scale, self._input_mode,
                                            self._ax(vx))
         self._torque_mpc, self._torque_motor, self._torque_driver = t_end, tm, td
         self._authority, self._mode = lam, mode
