@@ -287,7 +287,7 @@ def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, firs
                 ey_max = max(ey_max, abs(float(info["e_y"])))
                 if terminated or truncated:
                     break
-            ep = info["episode"]
+            ep = info["kpis"]
             returns.append(float(ep["r"]))
             lengths.append(int(ep["l"]))
             crashes.append(bool(ep["crashed"]))

@@ -349,7 +349,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         info["pedal"] = pedal
         self._log_row(a, pedal, reward, lam, decision, t_start, t_end, status, solve_ms)
         if terminated or truncated:
-            info["episode"] = self.episode_summary()
+            info["kpis"] = self.episode_summary()
             self._started = False
         if self.render_mode == "human":
             self.render()
@@ -485,7 +485,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._upper_cache[1]
 
     def episode_summary(self) -> dict[str, Any]:
-        """The episode's KPIs (sharedenv.kpi) plus ``r`` (return) and ``l`` (length), SB3-Monitor compatible."""
+        """The episode's KPIs (sharedenv.kpi) plus ``r`` (return) and ``l`` (length); ``info["kpis"]`` at the end."""
         kpis = episode_kpis(self.episode_log, self.use_case, self.kpi_config).as_dict()
         return {"r": self._return, "l": len(self.episode_log), **kpis}
 

@@ -56,7 +56,7 @@ def test_keeps_its_lane_on_straight_and_curved_roads(scenario, action_mode):
                            action_mode=action_mode)
     assert len(run["e_y"]) == 800  # full 40 s, no termination
     assert np.abs(run["e_y"]).max() < 0.3
-    assert info["episode"]["counts"]["off_road_any"] == 0
+    assert info["kpis"]["counts"]["off_road_any"] == 0
 
 
 def test_overtakes_when_the_oncoming_lane_is_clear():
@@ -65,7 +65,7 @@ def test_overtakes_when_the_oncoming_lane_is_clear():
     assert [name for _, name in driver.events] == ["overtake", "return"]
     assert run["e_y"].max() > 3.2
     assert abs(run["e_y"][-1]) < 0.2
-    assert info["episode"]["overtakes_completed"] == 1 and not info["episode"]["crashed"]
+    assert info["kpis"]["overtakes_completed"] == 1 and not info["kpis"]["crashed"]
 
 
 @pytest.mark.parametrize("reaction_time", [0.8, 1.4])
@@ -81,7 +81,7 @@ def test_aborts_an_unsafe_overtake_after_its_reaction_time(reaction_time):
     assert ev["abort"] - ev["perceive_unsafe"] == params.reaction_steps() == round(reaction_time / 0.05)
     ey = run["e_y"]
     assert ey[ev["abort"] + 50] < ey[ev["abort"]] - 2.0  # heading back to the right lane
-    assert not info["episode"]["crashed"]
+    assert not info["kpis"]["crashed"]
 
 
 def test_reaction_time_delays_the_abort_in_the_env():
@@ -101,7 +101,7 @@ def test_evades_a_lane_invasion_with_shared_control():
     # an invasion is a surprise: reaction_time × surprise_factor (Green 2000)
     assert ev["evade"] - ev["perceive_invasion"] == round(params.reaction_time * params.surprise_factor / 0.05)
     assert run["e_y"].min() < -1.0  # moved right, away from the motorcycle
-    assert not info["episode"]["crashed"]
+    assert not info["kpis"]["crashed"]
 
 
 def test_compliant_driver_yields_to_the_automation_more_than_a_resistant_one():

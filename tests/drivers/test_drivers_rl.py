@@ -229,7 +229,7 @@ def _drive(driver: SurrogateDriver, use_case: str, seed: int) -> tuple[dict[str,
         obs, _, terminated, truncated, info = env.step(action)
         ey_max = max(ey_max, abs(float(obs[E_Y])))
         if terminated or truncated:
-            return info["episode"], ey_max, bool(truncated and not terminated)
+            return info["kpis"], ey_max, bool(truncated and not terminated)
 
 
 @pytest.mark.parametrize("name", SHIPPED)

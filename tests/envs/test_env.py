@@ -93,10 +93,10 @@ def test_same_seed_bit_identical_full_episode(env_id: str) -> None:
         assert oa.tobytes() == ob_.tobytes()
     for ia, ib in zip(infos_a, infos_b, strict=True):
         ia, ib = _reproducible(ia), _reproducible(ib)
-        ea, eb = ia.pop("episode", None), ib.pop("episode", None)
+        ea, eb = ia.pop("kpis", None), ib.pop("kpis", None)
         assert ia == ib
         assert ea == eb
-    assert "episode" in infos_a[-1]
+    assert "kpis" in infos_a[-1]
 
 
 def test_reset_seed_reproduces_spaces_and_episode() -> None:
@@ -187,7 +187,7 @@ def test_scenario_overrides_reach_the_world() -> None:
     env = gym.make("sharedenv/Corrective-v1", arbitration="manual", scenario={"duration": 2.0})
     _, infos = _rollout(env, seed=0, steps=1000, policy=lambda o: ZERO)
     assert len(infos) == 41           # 2 s at 20 Hz + the reset info
-    assert "episode" in infos[-1]
+    assert "kpis" in infos[-1]
 
 
 def test_automation_keeps_the_lane_hands_off() -> None:

@@ -147,7 +147,7 @@ def test_injected_qp_faults_use_the_fallback(use_case: str, arbitration: str, sc
     assert [i["nmpc_status"] for i in infos] == status.astype(int).tolist()
     assert set(np.unique(status)) <= {-1, 0, 1, 2}
     assert 2 in status      # the streak of 6 > fallback_ramp_after = 3 ramps the torque to zero
-    assert infos[-1]["episode"]["nmpc_failures"] == qp.injected
+    assert infos[-1]["kpis"]["nmpc_failures"] == qp.injected
     assert env.unwrapped.nmpc.failures - failures0 == qp.injected
     assert np.any((status[:-1] > 0) & (status[1:] == 0))     # the solver recovers after a fault
     assert np.max(np.abs(log["torque_mpc"])) > 1.0           # the automation was working when the faults hit
@@ -164,7 +164,7 @@ def test_faults_with_a_scripted_driver(seed: int, driver: Any) -> None:
     qp, infos = _run_with_faults(env, driver, seed=seed, faults=set(rng.integers(0, 180, 40).tolist()),
                                  mode="nan")
     log = env.unwrapped.episode_log
-    assert int((log["nmpc_status"] > 0).sum()) == qp.injected == infos[-1]["episode"]["nmpc_failures"]
+    assert int((log["nmpc_status"] > 0).sum()) == qp.injected == infos[-1]["kpis"]["nmpc_failures"]
     _check_bounds(env)
 
 
@@ -178,7 +178,7 @@ def test_every_solve_failing_ramps_to_zero(use_case: str, arbitration: str, scen
     status = log["nmpc_status"]
     ran = status >= 0
     assert np.all(status[ran] > 0)
-    assert infos[-1]["episode"]["nmpc_failures"] == int(ran.sum()) == qp.injected
+    assert infos[-1]["kpis"]["nmpc_failures"] == int(ran.sum()) == qp.injected
     assert np.all(log["torque_mpc"] == 0.0)
     _check_bounds(env)
 
@@ -213,7 +213,7 @@ def test_solver_exception_is_absorbed() -> None:
     env = _make(*CASES[1])
     qp, infos = _run_with_faults(env, "weave", seed=1, faults={10, 20}, mode="raise")
     assert qp.injected == 2
-    assert infos[-1]["episode"]["nmpc_failures"] == 2
+    assert infos[-1]["kpis"]["nmpc_failures"] == 2
 
 
 _FAULT_ENV: list[gym.Env] = []
@@ -232,6 +232,6 @@ def test_random_fault_steps_property(faults: set[int], mode: str, seed: int) -> 
     env = _fault_env()
     qp, infos = _run_with_faults(env, "weave", seed=seed, faults=faults, mode=mode)
     log = env.unwrapped.episode_log
-    assert int((log["nmpc_status"] > 0).sum()) == qp.injected == infos[-1]["episode"]["nmpc_failures"]
+    assert int((log["nmpc_status"] > 0).sum()) == qp.injected == infos[-1]["kpis"]["nmpc_failures"]
     _check_bounds(env)
-    assert infos[-1]["episode"]["l"] == len(log)
+    assert infos[-1]["kpis"]["l"] == len(log)

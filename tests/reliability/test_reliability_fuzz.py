@@ -91,7 +91,7 @@ def _check_episode(env: gym.Env, actions: list[float], seed: int) -> None:
         assert not (terminated and truncated)
     base = env.unwrapped
     log = base.episode_log
-    ep = info["episode"]
+    ep = info["kpis"]
     assert len(log) == k == ep["l"] == ep["steps"]
     assert terminated == bool(log["crashed"][-1] or log["road_departure"][-1])
     assert ep["crashed"] == bool(log["crashed"].any()) and ep["road_departure"] == bool(log["road_departure"].any())

@@ -72,7 +72,7 @@ def _rollout(e: gym.Env, actions: list[float], bad: Any = None, bad_at: int = -1
             with pytest.raises(ValueError):
                 e.step(bad)
         obs, r, term, trunc, info = e.step(np.array([a], dtype=np.float32))
-        out.append((obs, r, term, trunc, {k: v for k, v in info.items() if k != "episode"}))
+        out.append((obs, r, term, trunc, {k: v for k, v in info.items() if k != "kpis"}))
         if term or trunc:
             break
     return out, e.unwrapped.episode_log.digest()
