@@ -11,13 +11,13 @@ Paper: Marcano et al., "Validation of critical maneuvers based on shared control
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+from sharedenv.files import load_toml as read_toml
 from sharedenv.validation import ConfigError, check_fields, check_range, one_of, positive, ranged
 
 __all__ = [
@@ -399,13 +399,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], where: str | None = None
 
 def load_toml(cls: type[T], path: str | Path, overrides: Mapping[str, Any] | None = None) -> T:
     """Load ``cls`` from a TOML file (optionally merged with nested ``overrides``), naming the file on errors."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    data = read_toml(path)
     if overrides:
         data = merge_mappings(data, overrides)
     return from_mapping(cls, data, where=str(path))

@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sharedenv.files import write_atomic
+from sharedenv.files import load_npz, write_atomic
 
 __all__ = ["LOG_COLUMNS", "MODE_CODES", "EpisodeLog", "LogFormatError"]
 
@@ -159,17 +158,7 @@ class EpisodeLog:
     @classmethod
     def load(cls, path: str | Path) -> EpisodeLog:
         """Read a log written by :meth:`save`; raise :class:`LogFormatError` naming the file and the problem."""
-        path = Path(path)
-        if not path.is_file():
-            raise LogFormatError(f"{path}: file not found")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                cols = {k: data[k] for k in data.files if k != "meta"}
-                meta = json.loads(str(data["meta"])) if "meta" in data.files else None
-        except (OSError, ValueError, zipfile.BadZipFile, json.JSONDecodeError, EOFError) as exc:
-            raise LogFormatError(f"{path}: not a readable episode log ({type(exc).__name__}: {exc})") from None
-        if meta is None:
-            raise LogFormatError(f"{path}: no 'meta' entry")
+        cols, meta = load_npz(path, LogFormatError, "episode log")
         return cls.from_columns(cols, meta, where=str(path))
 
     def digest(self) -> str:

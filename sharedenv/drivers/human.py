@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, Protocol
@@ -35,7 +34,7 @@ import numpy as np
 
 from sharedenv.drivers.base import BaseDriver
 from sharedenv.episode_log import MODE_CODES, EpisodeLog, LogFormatError
-from sharedenv.files import write_atomic
+from sharedenv.files import load_npz, write_atomic
 from sharedenv.observation import OBS_NAMES, OBS_SIZE
 from sharedenv.validation import ConfigError, check_fields, positive, ranged
 
@@ -364,21 +363,15 @@ class SessionLog:
     def load(cls, path: str | Path) -> SessionLog:
         """Read a session saved by :meth:`save` (and its episode log if present)."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                meta = json.loads(str(data["meta"]))
-                arrays = {k: data[k] for k in data.files if k != "meta"}
-        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            problem = f"{type(exc).__name__}: {exc}"
-            raise LogFormatError(f"{path}: not a readable session log ({problem})") from None
-        keys = meta.get("info_keys") if isinstance(meta, dict) else None
-        if not isinstance(keys, list):
-            raise LogFormatError(f"{path}: session log meta has no 'info_keys' list")
+        arrays, meta = load_npz(path, LogFormatError, "session log")
+        keys = meta.get("info_keys")
+        if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys):
+            raise LogFormatError(f"{path}: session log meta has no 'info_keys' list of names")
         needed = ["t", "action", "obs", *(f"info_{k}" for k in keys)]
         missing = [k for k in needed if k not in arrays]
         if missing:
             raise LogFormatError(f"{path}: session log is missing array(s) {missing}")
-        n = len(arrays["t"])
+        n = len(arrays["t"]) if arrays["t"].ndim == 1 else -1
         if "pedal" in arrays:           # logs written before the "+pedal" modes have none: pedal 0
             needed.append("pedal")
         for k in needed:

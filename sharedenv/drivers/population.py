@@ -46,7 +46,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.resources
 import sys
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -55,6 +54,7 @@ import numpy as np
 
 from sharedenv.config import ArmParams, ConfigError, from_mapping
 from sharedenv.drivers.scripted import DriverParams
+from sharedenv.files import load_toml
 
 __all__ = ["sample_population", "load_population", "population_toml", "population_dir", "DEFAULT_SEED",
            "POPULATION_FIXED"]
@@ -149,10 +149,7 @@ def load_population(name_or_path: str | Path) -> list[DriverParams]:
             shipped = sorted(p.stem for p in population_dir().glob("*.toml"))
             raise ConfigError(f"{name_or_path}: no such population file or name; shipped: {shipped}")
         path = candidate
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    data = load_toml(path)
     unknown = sorted(set(data) - set(_TOP_KEYS))
     if unknown:
         raise ConfigError(f"{path}: unknown key {unknown[0]!r}; allowed keys: {list(_TOP_KEYS)}")

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ import numpy as np
 from sharedenv.config import ACTION_MODES
 from sharedenv.drivers import DriverParams, load_population
 from sharedenv.episode_log import EpisodeLog
+from sharedenv.files import safe_file_name
 from sharedenv.kpi import USE_CASES, EpisodeKpis, KpiConfig
 from sharedenv.validation import ConfigError
 from sharedenv.world.scenario import ScenarioConfig, load_scenario
@@ -70,10 +70,6 @@ def event_seed(study_seed: int, driver_index: int, event_index: int) -> int:
     """The env (and driver) seed of event ``event_index`` of driver ``driver_index``: the same in every
     condition (common random numbers); a 32-bit integer from numpy's SeedSequence."""
     return int(np.random.SeedSequence([study_seed, driver_index, event_index]).generate_state(1)[0])
-
-
-def _safe_name(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]", "_", name)
 
 
 def _canonical(obj: Any) -> str:
@@ -245,7 +241,7 @@ class Job:
     @property
     def stem(self) -> str:
         """Relative path stem of the episode's files under out/episodes/."""
-        return f"{_safe_name(self.condition)}/{_safe_name(self.driver.name)}_e{self.event:03d}"
+        return f"{safe_file_name(self.condition)}/{safe_file_name(self.driver.name)}_e{self.event:03d}"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from sharedenv.episode_log import EpisodeLog, LogFormatError
-from sharedenv.files import write_atomic
+from sharedenv.files import load_json, write_atomic
 from sharedenv.kpi import EpisodeKpis, KpiConfig, episode_kpis
 from sharedenv.study.jobs import _FORMAT, EpisodeResult, Job
 
@@ -29,12 +29,15 @@ def _store(result: EpisodeResult, root: Path, fingerprint: str) -> None:
 def _load(job: Job, root: Path, fingerprint: str, use_case: str,
           config: KpiConfig = KpiConfig()) -> tuple[EpisodeLog, EpisodeKpis, float] | None:
     """A stored episode if its files exist and validate (fingerprint, log digest); else None. The KPIs are
-    recomputed from the log, so a change of the KPI definitions never re-simulates an episode."""
+    recomputed from the log, so a change of the KPI definitions never re-simulates an episode. A record that is
+    unreadable or of the wrong shape is reported on stderr and the episode is re-run."""
     js, npz = root / f"{job.stem}.json", root / f"{job.stem}.npz"
     if not js.is_file():
         return None
     try:
-        record = json.loads(js.read_text(encoding="utf-8"))
+        record = load_json(js)
+        if not isinstance(record, dict):
+            raise ValueError(f"{js}: expected a JSON object, got a JSON {type(record).__name__}")
         if record.get("format") != _FORMAT or record.get("fingerprint") != fingerprint:
             return None
         log = EpisodeLog.load(npz)

@@ -44,9 +44,7 @@ import dataclasses
 import io
 import json
 import math
-import re
 import sys
-import tomllib
 import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -55,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.config import ConfigError, merge_mappings
-from sharedenv.files import write_atomic
+from sharedenv.files import load_toml, safe_file_name, write_atomic
 from sharedenv.kpi import USE_CASES
 from sharedenv.study.jobs import StudyConfig, StudyConfigError, make_jobs
 from sharedenv.study.report import EpisodeRecord
@@ -68,10 +66,6 @@ __all__ = ["SweepError", "Variant", "Population", "ScenarioVariant", "Row", "Swe
 
 class SweepError(ConfigError):
     """An invalid sweep file: the message names the file and the key."""
-
-
-def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]", "_", name)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,7 +132,7 @@ class SweepConfig:
                 for s in self.scenarios:
                     parts = [v.name] + ([p.name] if len(self.populations) > 1 else []) + (
                         [s.name] if len(self.scenarios) > 1 else [])
-                    out.append(Row(v, p, s, "__".join(_safe(x) for x in parts)))
+                    out.append(Row(v, p, s, "__".join(safe_file_name(x) for x in parts)))
         return out
 
     def study_config(self, row: Row, out: str | Path, workers: int = 2) -> StudyConfig:
@@ -199,9 +193,9 @@ def _check(path: str, where: str, table: Any, spec: Mapping[str, tuple[type, ...
 def _names_unique(path: str, table: str, names: Sequence[str]) -> None:
     seen: set[str] = set()
     for n in names:
-        if not n.strip() or _safe(n) in seen:
+        if not n.strip() or safe_file_name(n) in seen:
             raise SweepError(f"{path}: {table}.name: {n!r} is empty or not unique")
-        seen.add(_safe(n))
+        seen.add(safe_file_name(n))
 
 
 def _variants(path: str, entries: list[Any]) -> tuple[Variant, ...]:
@@ -242,12 +236,7 @@ def load_sweep(path: str | Path) -> SweepConfig:
         SweepError: missing file, invalid TOML, unknown key, wrong type or invalid value (file and key named).
     """
     p = str(path)
-    if not Path(path).is_file():
-        raise SweepError(f"{p}: file not found")
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SweepError(f"{p}: invalid TOML: {exc}") from None
+    data = load_toml(path, SweepError)
     for key, value in data.items():
         if key not in _TOP:
             raise SweepError(f"{p}: {key}: unknown key; allowed {sorted(_TOP)}")

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from model_plant import ModelPlant
 
 from sharedenv.config import CORRECTIVE_NMPC, EVASIVE_NMPC, NmpcConfig
-from sharedenv.control.nmpc.codegen import _compiled_library
+from sharedenv.control.nmpc.codegen import NO_COMPILER, load_kernel
 from sharedenv.control.nmpc.model import (
     NX,
     P_EPSI,
@@ -327,10 +327,10 @@ def test_cache_hit_and_missing_cache(rti, tmp_path, monkeypatch):
     if rti.backend != "compiled":
         pytest.skip("no compiled backend on this machine")
     args = (rti.config, rti.vehicle, rti.steering)
-    hit = _compiled_library(*args, build=False)
-    assert hit is not None and hit.exists()
+    hit = load_kernel(*args, build=False)
+    assert not isinstance(hit, str) and Path(hit.lib._name).exists()
     monkeypatch.setenv("SHAREDENV_CACHE", str(tmp_path))
-    assert _compiled_library(*args, build=False) is None
+    assert load_kernel(*args, build=False) == NO_COMPILER
     monkeypatch.setattr("shutil.which", lambda name: None)          # an empty cache and no compiler
     with pytest.raises(ValueError):
         SharedSteeringNMPC(rti.config, backend="compiled")

@@ -342,7 +342,7 @@ def test_corrupt_session_logs(tmp_path: Path) -> None:
         meta = json.loads(str(data["meta"]))
     no_keys = json.dumps({k: v for k, v in meta.items() if k != "info_keys"})
     cases = [
-        (bad / "missing.npz", "not a readable session log"),
+        (bad / "missing.npz", "file not found"),
         (bad / "garbage.npz", "not a readable session log"),
         (bad / "truncated.npz", "not a readable session log"),
         (_rewrite_npz(good, bad / "nometa.npz", drop=("meta",)), "meta"),

@@ -1,5 +1,19 @@
 """The compiled backend: CasADi-generated C of the model linearisation plus the dense kernel, built with gcc and
 cached in $SHAREDENV_CACHE or ~/.cache/sharedenv, keyed by a hash of the C sources.
+
+The cache is shared state that another user or a corrupted disk could change, so nothing in it is loaded blindly
+(threat model in the README's Reliability section). An entry is the library ``sharedenv_nmpc_<key>.so`` and its
+manifest ``sharedenv_nmpc_<key>.json`` holding the library's SHA-256 and the SHA-256 of its answer to one fixed
+self-test QP. Before ``dlopen`` the folder must be owned by this user and not group/world-writable, both files
+must be regular files owned by this user and not group/world-writable, and the library's bytes must match the
+recorded digest (a truncated or altered file is rebuilt, never mapped). After loading, the kernel must reproduce
+the recorded self-test answer bit for bit. A build compiles in a private temporary folder, checks the kernel's
+self-test answer against the uncompiled CasADi QP build (relative error ≤ 1e-9), and only then writes library
+and manifest atomically (0644; a created cache folder is 0700).
+
+Fallback: a cache folder that cannot be trusted or used (group/world-writable, owned by another user, a file,
+read-only or not creatable while the entry is missing) or a self-test failure gives a ``RuntimeWarning`` naming
+the reason, and the solver uses the ``casadi`` backend (``backend="compiled"`` raises ``ValueError`` instead).
 """
 
 from __future__ import annotations
@@ -8,6 +22,7 @@ import ctypes
 import hashlib
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 from pathlib import Path
@@ -17,10 +32,18 @@ import numpy as np
 
 from sharedenv.config import NmpcConfig, SteeringParams, VehicleParams
 from sharedenv.control.nmpc.kernel import KERNEL_NAME, kernel_source
-from sharedenv.control.nmpc.model import NX, P_EY, P_PSI, P_R, P_T, P_VX, P_X, P_Y, _lin_function
-from sharedenv.control.nmpc.qp import DAQP_INF, _Layout
+from sharedenv.control.nmpc.model import NX, P_EPSI, P_EY, P_PSI, P_R, P_T, P_THETA, P_VX, P_X, P_Y, _lin_function
+from sharedenv.control.nmpc.qp import DAQP_INF, _build_qp_function, _Layout
+from sharedenv.files import load_json, write_atomic
 
-__all__ = ["cache_dir"]
+__all__ = ["cache_dir", "NO_COMPILER"]
+
+NO_COMPILER = "the QP code is not cached and gcc is not available"
+"""The reason :func:`load_kernel` gives when there is simply no compiler (the one silent fallback)."""
+
+_CFLAGS = ["-O3", "-fPIC", "-shared"]
+_SELFTEST_RTOL = 1e-9
+"""Largest relative difference of the kernel's self-test answer from the CasADi QP build accepted at build."""
 
 
 def cache_dir() -> Path:
@@ -29,44 +52,49 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "sharedenv"
 
 
-_CFLAGS = ["-O3", "-fPIC", "-shared"]
+def _untrusted(st: os.stat_result) -> str | None:
+    """Why a file or folder with this status cannot be trusted (another owner, group/world-writable), or None."""
+    if st.st_uid != os.getuid():
+        return f"is owned by uid {st.st_uid}, not by this user (uid {os.getuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"is group/world-writable (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
 
 
-def _compiled_library(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams,
-                      build: bool) -> Path | None:
-    """Shared library of the compiled QP build (cached by a hash of its C sources); None if unavailable.
-
-    The sources are CasADi's generated C of the dense ``nmpc_lin`` plus the kernel of
-    :mod:`sharedenv.control.nmpc.kernel`. The library is compiled into a temporary file and renamed into place
-    (atomic), so concurrent processes never load a partial file.
-    """
-    lin = _lin_function(cfg, vehicle, steering, dense=True)
-    idx = dict(P_X=P_X, P_Y=P_Y, P_PSI=P_PSI, P_VX=P_VX, P_R=P_R, P_EY=P_EY, P_T=P_T)
-    kernel = kernel_source(cfg, (lin.sz_arg(), lin.sz_res(), lin.sz_iw(), lin.sz_w()), idx, NX, DAQP_INF)
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator("nmpc_lin.c", {"with_header": False})
-        cg.add(lin)
-        cg.generate(tmp + os.sep)
-        lin_c = Path(tmp) / "nmpc_lin.c"
-        kernel_c = Path(tmp) / "nmpc_kernel.c"
-        kernel_c.write_text(kernel)
-        digest = hashlib.sha256(lin_c.read_bytes() + kernel.encode() + " ".join(_CFLAGS).encode()
-                                + str(ca.CasadiMeta.version()).encode()).hexdigest()[:16]
-        target = cache_dir() / f"sharedenv_nmpc_{digest}.so"
-        if target.exists():
-            return target
-        if not build or shutil.which("gcc") is None:
-            return None
-        tmp_so = target.parent / f".{target.name}.{os.getpid()}.tmp"
+def _folder_problem(folder: Path) -> str | None:
+    """Why the cache folder cannot be used, or None; a missing folder is created with mode 0700."""
+    if not folder.exists():
         try:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            subprocess.run(["gcc", *_CFLAGS, "-o", str(tmp_so), str(kernel_c), str(lin_c), "-lm"],
-                           check=True, capture_output=True, timeout=600)
-            os.replace(tmp_so, target)
-        except (OSError, subprocess.SubprocessError):
-            tmp_so.unlink(missing_ok=True)
-            return None
-        return target
+            folder.mkdir(mode=0o700, parents=True)
+        except FileExistsError:
+            pass                                    # created meanwhile by another process: checked below
+        except OSError as exc:
+            return f"cannot be created ({exc.strerror or exc})"
+    try:
+        st = folder.stat()
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    if not stat.S_ISDIR(st.st_mode):
+        return "is not a folder"
+    return _untrusted(st)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _selftest_input(cfg: NmpcConfig, L: _Layout) -> np.ndarray:
+    """The fixed self-test QP: 20 m/s, 0.4 m left of the lane centre, 2 N·m of torque, λ = 4, a gentle curve."""
+    p = np.zeros(L.np)
+    x0 = np.zeros(NX)
+    x0[[P_VX, P_EY, P_EPSI, P_R, P_THETA, P_T]] = 20.0, 0.4, 0.02, 0.05, 0.01, 2.0
+    p[L.p_x0] = x0
+    p[L.p_u] = 0.5
+    p[L.p_lam] = 4.0
+    p[L.p_rho] = 0.002
+    p[L.p_eyu] = cfg.ey_max
+    p[L.p_eyl] = cfg.ey_min
+    return p
 
 
 class _CKernel:
@@ -84,3 +112,99 @@ class _CKernel:
 
     def __call__(self) -> int:
         return int(self._fn(*self._args))
+
+    def answer(self, p: np.ndarray) -> np.ndarray | None:
+        """The kernel's output for the parameter vector ``p`` (None on a failure status)."""
+        self.inp[:] = p
+        if self() != 0:
+            return None
+        return self.out.copy()
+
+
+def _sources(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams, tmp: Path) -> tuple[list[Path], str]:
+    """Write the C sources into ``tmp``; return them and the cache key (hash of sources, flags, CasADi)."""
+    lin = _lin_function(cfg, vehicle, steering, dense=True)
+    idx = dict(P_X=P_X, P_Y=P_Y, P_PSI=P_PSI, P_VX=P_VX, P_R=P_R, P_EY=P_EY, P_T=P_T)
+    kernel = kernel_source(cfg, (lin.sz_arg(), lin.sz_res(), lin.sz_iw(), lin.sz_w()), idx, NX, DAQP_INF)
+    cg = ca.CodeGenerator("nmpc_lin.c", {"with_header": False})
+    cg.add(lin)
+    cg.generate(str(tmp) + os.sep)
+    lin_c = tmp / "nmpc_lin.c"
+    kernel_c = tmp / "nmpc_kernel.c"
+    kernel_c.write_text(kernel)
+    key = _sha256(lin_c.read_bytes() + kernel.encode() + " ".join(_CFLAGS).encode()
+                  + str(ca.CasadiMeta.version()).encode())[:32]
+    return [kernel_c, lin_c], key
+
+
+def _verified_entry(lib: Path, manifest: Path) -> str | None:
+    """The recorded self-test digest if the entry's files pass every check before loading, else None."""
+    try:
+        for f in (lib, manifest):
+            st = f.lstat()
+            if not stat.S_ISREG(st.st_mode) or _untrusted(st) is not None:
+                return None
+        record = load_json(manifest)
+        data = lib.read_bytes()
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("sha256") != _sha256(data):
+        return None
+    answer = record.get("selftest_sha256")
+    return answer if isinstance(answer, str) else None
+
+
+def _build(sources: list[Path], tmp: Path, L: _Layout, cfg: NmpcConfig, vehicle: VehicleParams,
+           steering: SteeringParams) -> tuple[bytes, str] | str:
+    """Compile in ``tmp`` and self-test against the CasADi QP build: (library bytes, answer digest) or a reason."""
+    so = tmp / "nmpc.so"
+    try:
+        subprocess.run(["gcc", *_CFLAGS, "-o", str(so), *map(str, sources), "-lm"],
+                       check=True, capture_output=True, timeout=600)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"gcc failed ({type(exc).__name__})"
+    p = _selftest_input(cfg, L)
+    got = _CKernel(so, L).answer(p)
+    want = _build_qp_function(cfg, vehicle, steering)(p).full().ravel()
+    if got is None or not np.all(np.abs(got - want) <= _SELFTEST_RTOL * np.maximum(1.0, np.abs(want))):
+        return "the freshly built kernel failed its self-test against the casadi QP build"
+    return so.read_bytes(), _sha256(got.tobytes())
+
+
+def load_kernel(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams, build: bool = True
+                ) -> _CKernel | str:
+    """The verified compiled QP build, or the reason it cannot be had (:data:`NO_COMPILER` or a cache problem).
+
+    A cached entry is checked before loading and self-tested after (module docstring); a missing or invalid
+    entry is rebuilt when ``build`` and gcc is available.
+    """
+    L = _Layout(cfg.N)
+    folder = cache_dir()
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        sources, key = _sources(cfg, vehicle, steering, tmp)
+        problem = _folder_problem(folder)
+        if problem is not None:
+            return f"the NMPC code cache {folder} {problem}"
+        lib, manifest = folder / f"sharedenv_nmpc_{key}.so", folder / f"sharedenv_nmpc_{key}.json"
+        answer = _verified_entry(lib, manifest)
+        if answer is not None:
+            kernel = _CKernel(lib, L)
+            got = kernel.answer(_selftest_input(cfg, L))
+            if got is not None and _sha256(got.tobytes()) == answer:
+                return kernel
+            for f in (manifest, lib):               # a kernel that fails its self-test is never used again
+                f.unlink(missing_ok=True)
+            return f"the cached NMPC kernel {lib} failed its self-test (removed; rebuilt on the next start)"
+        if not build or shutil.which("gcc") is None:
+            return NO_COMPILER
+        built = _build(sources, tmp, L, cfg, vehicle, steering)
+        if isinstance(built, str):
+            return built
+        data, answer = built
+        try:
+            write_atomic(lib, data)
+            write_atomic(manifest, f'{{"sha256": "{_sha256(data)}", "selftest_sha256": "{answer}"}}\n')
+        except OSError as exc:
+            return f"the NMPC code cache {folder} is not writable ({exc.strerror or exc})"
+    return load_kernel(cfg, vehicle, steering, build=False)

@@ -6,13 +6,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from sharedenv.config import CORRECTIVE_NMPC, NmpcConfig, SteeringParams, VehicleParams
-from sharedenv.control.nmpc.codegen import _CKernel, _compiled_library
+from sharedenv.control.nmpc.codegen import NO_COMPILER, load_kernel
 from sharedenv.control.nmpc.daqp import _DaqpC
 from sharedenv.control.nmpc.model import (
     _STEERING,
@@ -73,7 +74,9 @@ class SharedSteeringNMPC:
         steering: self-aligning torque model.
         solver: "rti" (one SQP iteration per solve) or "converged" (IPOPT to convergence).
         backend: "auto", "compiled" (generated C + DAQP C API; builds with gcc if not cached) or "casadi"
-            (uncompiled). Ignored by solver="converged".
+            (uncompiled). Ignored by solver="converged". "auto" falls back to "casadi" when there is no compiler
+            (silently) or the code cache cannot be trusted or used (``RuntimeWarning`` naming the reason; rules
+            in :mod:`sharedenv.control.nmpc.codegen`).
 
     Raises:
         ValueError: unknown solver or backend; "compiled" requested but no compiled code can be had.
@@ -102,15 +105,17 @@ class SharedSteeringNMPC:
         self._last_torque = 0.0
         self.backend = "casadi"
         if solver == "rti":
-            lib = None
-            if backend in ("auto", "compiled"):
-                lib = _compiled_library(config, vehicle, steering, build=True)
-                if lib is None and backend == "compiled":
-                    raise ValueError("SharedSteeringNMPC: backend='compiled' but the QP code cannot be built "
-                                     "(no gcc?) and is not cached; use backend='casadi'")
-            if lib is not None:
+            kernel = load_kernel(config, vehicle, steering) if backend != "casadi" else None
+            if isinstance(kernel, str):
+                if backend == "compiled":
+                    raise ValueError(f"SharedSteeringNMPC: backend='compiled' but {kernel}; use backend='casadi'")
+                if kernel != NO_COMPILER:
+                    warnings.warn(f"sharedenv: {kernel}; using the casadi NMPC backend", RuntimeWarning,
+                                  stacklevel=2)
+                kernel = None
+            if kernel is not None:
                 self.backend = "compiled"
-                self._cfun = _CKernel(lib, L)
+                self._cfun = kernel
                 self._out = self._cfun.out
             else:
                 self._fun = _build_qp_function(config, vehicle, steering)
