@@ -61,35 +61,39 @@ ENV_IDS: dict[str, str] = {"corrective": f"sharedenv/Corrective-{ENV_VERSION}",
 
 @dataclasses.dataclass(frozen=True)
 class VehicleParams:
-    """Single-track vehicle and steering-column parameters (paper Table 2, eq. 1-12)."""
+    """Single-track vehicle and steering-column parameters (paper Table 2, eq. 1-12).
 
-    m: float = positive(1650.0)
+    The allowed ranges are the physically plausible ones for road vehicles from small cars to vans (README,
+    "Plant parameter ranges"): outside them the 1 kHz plant is not a model of any vehicle and may diverge.
+    """
+
+    m: float = ranged(1650.0, 500.0, 5000.0)
     """Vehicle mass [kg]."""
-    Iz: float = positive(3234.0)
+    Iz: float = ranged(3234.0, 200.0, 15000.0)
     """Yaw moment of inertia about the centre of gravity [kg·m²]."""
-    lf: float = positive(1.40)
+    lf: float = ranged(1.40, 0.5, 3.0)
     """Distance centre of gravity -> front axle [m]."""
-    lr: float = positive(1.65)
+    lr: float = ranged(1.65, 0.5, 3.0)
     """Distance centre of gravity -> rear axle [m]."""
-    Cf: float = positive(94e3)
+    Cf: float = ranged(94e3, 1e4, 5e5)
     """Front axle cornering stiffness [N/rad]."""
-    Cr: float = positive(118e3)
+    Cr: float = ranged(118e3, 1e4, 5e5)
     """Rear axle cornering stiffness [N/rad]."""
-    kr: float = positive(8.77)
+    kr: float = ranged(8.77, 5.0, 30.0)
     """Steering ratio: road-wheel angle δ = θ / kr for steering-wheel angle θ [-]."""
-    J: float = positive(0.1)
+    J: float = ranged(0.1, 0.005, 2.0)
     """Steering column + wheel inertia [kg·m²] (eq. 10)."""
-    b: float = ranged(0.65, 0.0, None)
+    b: float = ranged(0.65, 0.0, 20.0)
     """Nominal steering column damping [N·m·s/rad]; with authority λ it becomes b_λ = b·sqrt((λ+1)/2)."""
-    length: float = positive(4.6)
+    length: float = ranged(4.6, 2.0, 12.0)
     """Body length for collision checks [m]."""
-    width: float = positive(1.85)
+    width: float = ranged(1.85, 1.0, 3.0)
     """Body width for collision checks [m]."""
     tyre: str = one_of("linear", ("linear", "fiala"))
     """Tyre model of the plant: "linear" (paper eq. 11-12) or "fiala" (saturating, uses ``mu``)."""
     mu: float = ranged(1.0, 0.05, 2.0)
     """Tyre-road friction coefficient for the "fiala" tyre [-] (ignored by the linear tyre)."""
-    vx_min: float = positive(1.0)
+    vx_min: float = ranged(1.0, 0.1, 5.0)
     """Low-speed guard: slip angles use max(v_x, vx_min) so v_x -> 0 never divides by zero [m/s]."""
 
     def __post_init__(self) -> None:
@@ -125,17 +129,17 @@ class SteeringParams:
 class EpsParams:
     """Column-type EPS motor (Parmar & Hung, IEEE TIE 2004 orders of magnitude)."""
 
-    kt: float = positive(0.0345)
+    kt: float = ranged(0.0345, 1e-3, 1.0)
     """Motor torque constant [N·m/A] (equal to the back-EMF constant k_e [V·s/rad])."""
-    R: float = positive(0.035)
+    R: float = ranged(0.035, 1e-3, 10.0)
     """Winding resistance [Ω]."""
-    L: float = positive(90.6e-6)
+    L: float = ranged(90.6e-6, 1e-6, 1e-2)
     """Winding inductance [H] (electrical time constant L/R ≈ 2.6 ms)."""
-    gear: float = positive(18.0)
+    gear: float = ranged(18.0, 1.0, 100.0)
     """Worm gear ratio motor -> column [-]."""
-    i_max: float = positive(100.0)
+    i_max: float = ranged(100.0, 1.0, 500.0)
     """Current limit [A] (≈ 62 N·m at the column with the defaults)."""
-    u_max: float = positive(12.0)
+    u_max: float = ranged(12.0, 1.0, 100.0)
     """Supply voltage limit [V]."""
 
     def __post_init__(self) -> None:
@@ -395,6 +399,18 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], where: str | None = None
         return cls(**kwargs)
     except ConfigError as exc:
         raise ConfigError(f"{prefix}: {exc}") from None
+
+
+def as_config(cls: type[T], value: Any, name: str) -> T:
+    """A keyword argument that takes a config: None (the defaults), an instance of ``cls`` or a table of its
+    fields (validated by :func:`from_mapping`); anything else raises :class:`ConfigError` naming ``name``."""
+    if value is None:
+        return cls()
+    if isinstance(value, cls):
+        return value
+    if isinstance(value, Mapping):
+        return from_mapping(cls, value, where=name)
+    raise ConfigError(f"{name} = {value!r}: expected a {cls.__name__} or a table of its fields")  # type: ignore[attr-defined]
 
 
 def load_toml(cls: type[T], path: str | Path, overrides: Mapping[str, Any] | None = None) -> T:

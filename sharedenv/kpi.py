@@ -316,6 +316,9 @@ class EpisodeKpis:
     """max |yaw rate| [rad/s]."""
     torque_rate_max: float
     """max |Ṫ_mpc| [N·m/s]."""
+    diverged: bool = False
+    """The episode ended in a numerical failure (non-finite or diverged plant state; ``meta["numerical_failure"]``
+    holds the message): its own terminal status, never counted as a crash."""
 
     def counts(self) -> dict[str, int]:
         """Overlapping counts (Tables 3-4 rows, :func:`count_events`) plus ``off_road_any`` (= off_roads)."""
@@ -546,6 +549,7 @@ def episode_kpis(log: EpisodeLog, use_case: str | None = None,
         tlc_min=_min(tlc), tlc_time_below=float((tlc < config.tlc_threshold).sum()) * dt,
         yaw_rate_max=stat(lambda a: np.abs(a).max(), log["yaw_rate"]),
         torque_rate_max=stat(lambda a: np.abs(a).max(), log["torque_mpc_rate"]),
+        diverged=bool(log.meta.get("numerical_failure")),
     )
 
 

@@ -28,11 +28,16 @@ from sharedenv.config import (
     DriverInputParams,
     NmpcConfig,
     PlantConfig,
-    from_mapping,
+    as_config,
     to_mapping,
 )
 from sharedenv.control.arbitration import make_arbitration
-from sharedenv.control.arbitration.base import Arbitration, ArbitrationContext, ArbitrationDecision
+from sharedenv.control.arbitration.base import (
+    Arbitration,
+    ArbitrationContext,
+    ArbitrationDecision,
+    checked_decision,
+)
 from sharedenv.control.nmpc.model import lane_local_state
 from sharedenv.control.nmpc.solver import SharedSteeringNMPC
 from sharedenv.episode_log import MODE_CODES, EpisodeLog
@@ -53,6 +58,8 @@ INFO_KEYS: tuple[str, ...] = (
 """The info keys present after every reset and step (public contract; units in the README)."""
 
 _TWO_PI = 2.0 * math.pi
+_DIVERGED = 1e6
+"""Largest |value| of any plant state (positions [m], speeds [m/s], angles [rad], ...) still called healthy."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,7 +177,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                              " or None")
         self.action_mode = action_mode
         self.render_mode = render_mode
-        self.measure_time = bool(measure_time)
+        if not isinstance(measure_time, bool):
+            raise ConfigError(f"measure_time = {measure_time!r}: expected True or False")
+        self.measure_time = measure_time
         if isinstance(scenario, Mapping):
             self.scenario_config = load_scenario(self.use_case, overrides=scenario)
         else:
@@ -178,21 +187,19 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.scenario_config.use_case != self.use_case:
             raise ConfigError(f"scenario {self.scenario_config.name!r} is a {self.scenario_config.use_case!r} "
                               f"scenario; this env ({type(self).__name__}) needs use_case {self.use_case!r}")
-        self.plant_config = plant if plant is not None else PlantConfig()
+        self.plant_config = as_config(PlantConfig, plant, "plant")
         self._base_arm = self.plant_config.arm
         if isinstance(nmpc, str):
             if nmpc not in NMPC_PRESETS:
                 raise ValueError(f"nmpc = {nmpc!r}; allowed one of {sorted(NMPC_PRESETS)} or an NmpcConfig")
             nmpc = NMPC_PRESETS[nmpc]
-        self.nmpc_config = nmpc if nmpc is not None else NMPC_PRESETS[self.use_case]
+        self.nmpc_config = as_config(NmpcConfig, nmpc if nmpc is not None else NMPC_PRESETS[self.use_case], "nmpc")
         if abs(self.nmpc_config.Ts - self.plant_config.rates.control_dt) > 1e-12:
             raise ConfigError(f"NmpcConfig.Ts = {self.nmpc_config.Ts} must equal RateParams.control_dt = "
                               f"{self.plant_config.rates.control_dt} (one NMPC solve per env step)")
-        if isinstance(reward, Mapping):
-            reward = from_mapping(RewardConfig, reward)
-        self.reward_config = reward if reward is not None else RewardConfig()
-        self.kpi_config = kpi if kpi is not None else KpiConfig()
-        self.driver_input = driver_input if driver_input is not None else DriverInputParams()
+        self.reward_config = as_config(RewardConfig, reward, "reward")
+        self.kpi_config = as_config(KpiConfig, kpi, "kpi")
+        self.driver_input = as_config(DriverInputParams, driver_input, "driver_input")
         # action a ∈ [-1, 1] -> the execution level's driver input: torque [N·m] (mode 0) or angle θ* [rad] (1);
         # the "+pedal" modes add the longitudinal pedal (ACC override, sharedenv.world.acc.Acc)
         self._pedal_mode = action_mode.endswith("+pedal")
@@ -207,6 +214,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.arbitration_spec = arbitration if arbitration is not None else self.default_arbitration
         self.arbitration = make_arbitration(self.arbitration_spec, self.use_case, self.nmpc_config.N)
         self._uses_predictions = bool(getattr(self.arbitration, "uses_predictions", True))
+        self._user_arbitration = not isinstance(self.arbitration_spec, str)   # its decisions are validated
         self.arbitration_name = (self.arbitration_spec if isinstance(self.arbitration_spec, str)
                                  else type(self.arbitration_spec).__name__)
         self.nmpc = SharedSteeringNMPC(self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
@@ -306,6 +314,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
         # tactical level
         decision = self.arbitration.decide(self._context(e_y, e_y_rate, vx))
+        if self._user_arbitration:
+            decision = checked_decision(decision, self.nmpc_config.N)
         lam = min(float(decision.authority), self.nmpc_config.authority_max)  # a user λ above the max is clipped
         mode = decision.mode
 
@@ -327,6 +337,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         # execution level + plant
         tm, td, _tsat = self.plant.advance(t_start, t_end, bound, a * self._input_scale, self._input_mode,
                                            self._ax(vx, pedal))
+        if not np.abs(self.plant.state).max() < _DIVERGED:     # numerical health: NaN, inf or divergence
+            return self._numerical_failure(mode, status, solve_ms, clipped)
         self._torque_mpc, self._torque_motor, self._torque_driver = t_end, tm, td
         self._authority, self._mode = lam, mode
 
@@ -354,6 +366,22 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode == "human":
             self.render()
         return self._observation(), reward, terminated, truncated, info
+
+    def _numerical_failure(self, mode: str, status: int, solve_ms: float,
+                           clipped: bool) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """End the episode on a non-finite or diverged plant state: its own terminal status, never a crash.
+
+        The step's state is discarded (the observation, info values and log stop at the last finite step);
+        ``info["numerical_failure"]`` and the log's ``meta["numerical_failure"]`` carry the message, and the
+        episode's KPIs say ``diverged=True`` with ``crashed=False``.
+        """
+        message = (f"numerical failure at t = {self._t + self._dt:.3f} s: the plant state is not finite or exceeds "
+                   f"{_DIVERGED:g} (plant parameters outside their physical range?)")
+        self.episode_log.meta["numerical_failure"] = message
+        info = self._info(0.0, mode, status, solve_ms, clipped)
+        info.update(reward_terms={}, pedal=0.0, numerical_failure=message, kpis=self.episode_summary())
+        self._started = False
+        return self._observation(), 0.0, True, False, info
 
     # ------------------------------------------------------------------------------------------------ parts
     def _context(self, e_y: float, e_y_rate: float, vx: float) -> ArbitrationContext:

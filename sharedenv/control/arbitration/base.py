@@ -121,6 +121,35 @@ class ArbitrationDecision:
             raise ValueError(f"ArbitrationDecision.mode = {self.mode!r}; allowed one of {MODES}")
 
 
+def checked_decision(decision: Any, horizon: int) -> ArbitrationDecision:
+    """A user arbitration's decision validated whatever its type (an :class:`ArbitrationDecision` or any object
+    with its attributes): authority and mode as in :class:`ArbitrationDecision`, bounds numeric arrays of shape
+    (horizon+1,) without NaN.
+
+    Raises:
+        ValueError: naming the attribute, the value and what is allowed.
+    """
+    try:
+        fields = (decision.authority, decision.ey_lower, decision.ey_upper, decision.mode)
+    except AttributeError as exc:
+        raise ValueError(f"arbitration decision {decision!r} lacks an attribute ({exc}); expected an "
+                         f"ArbitrationDecision(authority, ey_lower, ey_upper, mode)") from None
+    authority, lower, upper, mode = fields
+    bounds = []
+    for name, value in (("ey_lower", lower), ("ey_upper", upper)):
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"ArbitrationDecision.{name} = {value!r}: expected numbers [m]") from None
+        if arr.shape != (horizon + 1,) or np.isnan(arr).any():
+            raise ValueError(f"ArbitrationDecision.{name}: expected {horizon + 1} numbers (one per NMPC stage) "
+                             f"without NaN [m], got shape {arr.shape}: {arr!r}")
+        bounds.append(arr)
+    if not isinstance(mode, str):
+        raise ValueError(f"ArbitrationDecision.mode = {mode!r}; allowed one of {MODES}")
+    return ArbitrationDecision(authority, bounds[0], bounds[1], mode)
+
+
 @runtime_checkable
 class Arbitration(Protocol):
     """What the env calls: ``reset()`` at episode start, ``decide(ctx)`` every control period.
