@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import tempfile
+import time
 import tomllib
 import zipfile
 from collections.abc import Callable
@@ -29,7 +31,7 @@ import numpy as np
 from sharedenv.validation import ConfigError
 
 __all__ = ["write_atomic", "read_text", "load_toml", "load_json", "load_npz", "check_output_path",
-           "safe_file_name", "MAX_TEXT_BYTES", "MAX_NPZ_BYTES"]
+           "safe_file_name", "save_with_fallback", "is_explicit_path", "MAX_TEXT_BYTES", "MAX_NPZ_BYTES"]
 
 MAX_TEXT_BYTES = 16 * 2**20
 """Largest TOML / JSON / CSV file read [bytes] (16 MiB; the shipped files are a few kB)."""
@@ -87,6 +89,29 @@ def check_output_path(path: str | Path, what: str = "output file") -> Path:
     if path.exists() and not os.access(path, os.W_OK):
         raise ConfigError(f"{path}: {what} exists and is read-only")
     return path
+
+
+def save_with_fallback(save: Callable[[Path], Path], path: str | Path) -> Path:
+    """``save(path)``; if that fails with an ``OSError`` (disk full, folder removed or made read-only while the
+    data was being produced), save under the same name in the temporary folder instead, with a note on stderr,
+    so the data is not lost. Returns the path written."""
+    path = Path(path)
+    try:
+        return save(path)
+    except OSError as exc:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        fallback = Path(tempfile.gettempdir()) / f"{path.stem}-{stamp}-{os.getpid()}{path.suffix}"
+        print(f"cannot write {path} ({exc.strerror or exc}); saving to {fallback} instead", file=sys.stderr)
+        return save(fallback)
+
+
+def is_explicit_path(spec: str | Path) -> bool:
+    """Whether a name-or-path argument names a file explicitly: a ``Path``, or a string with a folder separator
+    or a file suffix (``./x.toml``, ``runs/pop.toml``, ``pop.toml``). Anything else is a shipped name, so a file
+    in the current folder never shadows a shipped scenario or population of the same name."""
+    if isinstance(spec, Path):
+        return True
+    return "/" in spec or os.sep in spec or (os.altsep or "/") in spec or Path(spec).suffix != ""
 
 
 def safe_file_name(name: str) -> str:

@@ -14,8 +14,8 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["ConfigError", "check_range", "check_positive", "check_choice", "check_interval", "check_fields",
-           "ranged", "positive", "one_of", "interval"]
+__all__ = ["ConfigError", "check_name", "check_range", "check_positive", "check_choice", "check_interval",
+           "check_fields", "ranged", "positive", "one_of", "interval"]
 
 _CHECK = "sharedenv.check"
 """Field-metadata key of a field's check: a callable (obj, field name) -> None."""
@@ -67,6 +67,23 @@ def check_interval(obj: object, name: str, low: float, high: float) -> None:
           and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value))
     if not ok or not (low <= value[0] <= value[1] <= high):
         raise ConfigError(f"{cls}.{name} = {value!r} is out of range; allowed {allowed}")
+
+
+MAX_NAME_LENGTH = 200
+"""Longest name (driver, condition, scenario) accepted [characters]."""
+
+
+def check_name(obj: object, name: str) -> None:
+    """Raise :class:`ConfigError` unless ``getattr(obj, name)`` is a usable name: a non-empty string of at most
+    :data:`MAX_NAME_LENGTH` printable characters (no NUL, no control characters such as newlines, not only
+    spaces). Names appear in file names, logs and report tables."""
+    value = getattr(obj, name)
+    cls = type(obj).__name__
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{cls}.{name} = {value!r}: expected a non-empty name")
+    if len(value) > MAX_NAME_LENGTH or not value.isprintable():
+        raise ConfigError(f"{cls}.{name} = {value[:60]!r}: expected at most {MAX_NAME_LENGTH} printable "
+                          "characters (no NUL, tab, newline or other control character)")
 
 
 def check_fields(obj: object) -> None:

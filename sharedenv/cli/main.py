@@ -2,7 +2,8 @@
 
 Each subcommand module exposes ``add_parser(subparsers)`` which registers its parser and sets
 ``func`` (called with the parsed namespace, returning an exit code). Errors in arguments give argparse's
-message and exit code 2.
+message and exit code 2; so does any bad input found later (a ``ValueError`` such as ``ConfigError`` or
+``LogFormatError``, or an ``OSError`` such as an unwritable output path): one ``error:`` line, no traceback.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import math
+import re
 import sys
 from collections.abc import Callable, Sequence
 
@@ -29,15 +32,29 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def int_at_least(minimum: int) -> Callable[[str], int]:
-    """An argparse type: an integer ≥ ``minimum`` (argparse turns the error into its exit-code-2 message)."""
+def int_at_least(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer ≥ ``minimum`` (and ≤ ``maximum``) written with ASCII digits (argparse turns
+    the error into its exit-code-2 message)."""
     def parse(text: str) -> int:
+        if re.fullmatch(r"[+-]?[0-9]{1,19}", text.strip()) is None:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer (ASCII digits)")
+        value = int(text)
+        if value < minimum or (maximum is not None and value > maximum):
+            allowed = f"≥ {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+            raise argparse.ArgumentTypeError(f"{value} is not {allowed}")
+        return value
+    return parse
+
+
+def float_in(low: float, high: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in [low, high]."""
+    def parse(text: str) -> float:
         try:
-            value = int(text)
+            value = float(text) if text.strip().isascii() else math.nan
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{value} is not ≥ {minimum}")
+            value = math.nan
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number in [{low}, {high}]")
         return value
     return parse
 
@@ -69,7 +86,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = next((a for a in argv if not a.startswith("-")), "")
     parser = build_parser(command if command in SUBCOMMANDS else "")
     args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, OSError) as exc:    # bad input or environment (ConfigError, LogFormatError, ...): one line
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"{parser.prog} {args.command}: error: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import argparse
 import sys
 from typing import Any
 
-from sharedenv.cli.main import int_at_least
+from sharedenv.cli.main import float_in, int_at_least
 from sharedenv.config import ACTION_MODES, USE_CASES
 from sharedenv.drivers.base import BaseDriver
 from sharedenv.drivers.human import (
@@ -21,6 +21,7 @@ from sharedenv.drivers.human import (
     run_session,
 )
 from sharedenv.episode_log import EpisodeLog
+from sharedenv.files import check_output_path, save_with_fallback
 
 __all__ = ["add_parser"]
 
@@ -32,6 +33,9 @@ def _play(args: argparse.Namespace) -> int:
     from sharedenv.validation import ConfigError as _ConfigError
 
     env_id = ENV_IDS[args.use_case]
+    if args.out:                # checked before driving: a bad path must not cost the session
+        check_output_path(args.out, "--out")
+        check_output_path(SessionLog.episode_path(args.out), "--out (episode log)")
     pg = _pygame()
     pg.display.init()  # no pg.init(): the audio subsystem is not needed (and fails on machines without sound)
     driver: BaseDriver
@@ -66,7 +70,7 @@ def _play(args: argparse.Namespace) -> int:
     finally:
         env.close()
     if args.out:
-        print(f"session log: {log.save(args.out)}")
+        print(f"session log: {save_with_fallback(log.save, args.out)}")
     _print_kpis(log)
     return 0
 
@@ -85,11 +89,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int_at_least(0), default=0)
     p.add_argument("--out", default=None, help="session log file (.npz); the episode log goes next to it")
     p.add_argument("--max-steps", type=int_at_least(1), default=None)
-    p.add_argument("--axis", type=int, default=0, help="joystick axis")
-    p.add_argument("--pedal-axis", type=int, default=None, help="joystick axis of the pedal in the +pedal modes "
+    p.add_argument("--axis", type=int_at_least(0), default=0, help="joystick axis")
+    p.add_argument("--pedal-axis", type=int_at_least(0), default=None,
+                   help="joystick axis of the pedal in the +pedal modes "
                    "(up = accelerator; default: none, the ACC drives)")
-    p.add_argument("--deadzone", type=float, default=0.05)
-    p.add_argument("--gain", type=float, default=1.0)
+    p.add_argument("--deadzone", type=float_in(0.0, 0.9), default=0.05)
+    p.add_argument("--gain", type=float_in(0.01, 100.0), default=1.0)
     p.add_argument("--invert", action="store_true")
     p.set_defaults(func=_play)
     return p

@@ -28,10 +28,10 @@ def _run(args: argparse.Namespace) -> int:
         responses = read_responses(args.responses)
         scores = score(responses)
         conds = list(scores)
-        pair = args.conditions.split(",") if args.conditions else conds[:2]
-        if len(pair) != 2:
+        pair = [c.strip() for c in args.conditions.split(",")] if args.conditions is not None else conds[:2]
+        if args.conditions is not None and (len(pair) != 2 or not all(pair)):
             raise QuestionnaireError(f"--conditions needs two names A,B; got {args.conditions!r}")
-        tests = compare(responses, pair[0], pair[1]) if len(conds) >= 2 else {}
+        tests = compare(responses, pair[0], pair[1]) if len(pair) == 2 else {}
     except QuestionnaireError as exc:
         print(f"sharedenv questionnaire: error: {exc}", file=sys.stderr)
         return 2
@@ -53,7 +53,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                               description=__doc__.splitlines()[0])
     p.add_argument("responses", help="responses CSV (participant,condition,vdl1..vdl9[,adhoc1..adhoc4])")
     p.add_argument("--out", default=None, help="output folder (default: the CSV's folder)")
-    p.add_argument("--conditions", default=None, 
+    p.add_argument("--conditions", default=None,
                    help="the two conditions to compare, A,B (default: the first two in the file)")
     p.set_defaults(func=_run)
     return p

@@ -11,7 +11,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from sharedenv.cli.main import float_in, int_at_least
+from sharedenv.control.arbitration import make_arbitration
 from sharedenv.drivers.train import ALGOS, USE_CASES, load_config, train
+from sharedenv.files import check_output_path
 from sharedenv.validation import ConfigError
 
 __all__ = ["add_parser"]
@@ -26,12 +29,12 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("use_case", choices=USE_CASES, help="the env: corrective (Corrective-v1) or evasive (Evasive-v1)")
     p.add_argument("--algo", choices=ALGOS, default=None, help="algorithm (default ppo, or the --config file's)")
     p.add_argument("--config", type=Path, default=None, help="hyperparameter TOML (default: the shipped one)")
-    p.add_argument("--timesteps", type=int, default=None, help="total env steps")
-    p.add_argument("--seed", type=int, default=None, help="seed (torch, numpy, envs)")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (> 1: SubprocVecEnv)")
+    p.add_argument("--timesteps", type=int_at_least(1), default=None, help="total env steps")
+    p.add_argument("--seed", type=int_at_least(0), default=None, help="seed (torch, numpy, envs)")
+    p.add_argument("--n-envs", type=int_at_least(1, 256), default=None, help="parallel envs (> 1: SubprocVecEnv)")
     p.add_argument("--arbitration", default=None, help="arbitration variant during training (default manual)")
-    p.add_argument("--reaction-time", type=float, default=None, help="observation delay [s]")
-    p.add_argument("--eval-every", type=int, default=None, help="evaluate every N env steps (0 = never)")
+    p.add_argument("--reaction-time", type=float_in(0.0, 5.0), default=None, help="observation delay [s]")
+    p.add_argument("--eval-every", type=int_at_least(0), default=None, help="evaluate every N env steps (0 = never)")
     p.add_argument("--out", type=Path, default=None, help="output zip (default <use_case>-<algo>.zip)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
@@ -54,6 +57,12 @@ def _run(args: argparse.Namespace) -> int:
         print(f"sharedenv train: error: {exc}", file=sys.stderr)
         return 2
     out = args.out if args.out is not None else Path(f"{config.use_case}-{config.algo}.zip")
+    try:                        # refused before training, not after it
+        make_arbitration(config.arbitration, config.use_case)
+        check_output_path(out, "--out")
+    except ValueError as exc:
+        print(f"sharedenv train: error: {exc}", file=sys.stderr)
+        return 2
     command = _command(args, out)
     result = train(config, out, progress=not args.no_progress, verbose=True, command=command)
     assert result.path is not None

@@ -54,7 +54,7 @@ import numpy as np
 
 from sharedenv.config import ArmParams, ConfigError, from_mapping
 from sharedenv.drivers.scripted import DriverParams
-from sharedenv.files import load_toml
+from sharedenv.files import is_explicit_path, load_toml
 
 __all__ = ["sample_population", "load_population", "population_toml", "population_dir", "DEFAULT_SEED",
            "POPULATION_FIXED"]
@@ -136,19 +136,20 @@ def population_dir() -> Path:
 
 
 def load_population(name_or_path: str | Path) -> list[DriverParams]:
-    """Load a population by name (``"default"`` -> agents/populations/default.toml) or by path.
+    """Load a population by name (``"default"`` -> agents/populations/default.toml) or by path (an argument
+    with a folder separator or a suffix, e.g. ``./mine.toml``: :func:`sharedenv.files.is_explicit_path`).
 
     Raises:
         ConfigError: file not found, invalid TOML, an unknown key, a wrong type or an out-of-range value; the
             message names the file, the driver and the key.
     """
     path = Path(name_or_path)
-    if not path.is_file():
-        candidate = population_dir() / f"{name_or_path}.toml"
-        if not candidate.is_file():
+    if not is_explicit_path(name_or_path):      # a shipped name: never shadowed by a file in the current folder
+        path = population_dir() / f"{name_or_path}.toml"
+        if not path.is_file():
             shipped = sorted(p.stem for p in population_dir().glob("*.toml"))
-            raise ConfigError(f"{name_or_path}: no such population file or name; shipped: {shipped}")
-        path = candidate
+            raise ConfigError(f"{name_or_path}: no such shipped population; shipped: {shipped} (or pass a path "
+                              "such as ./name.toml)")
     data = load_toml(path)
     unknown = sorted(set(data) - set(_TOP_KEYS))
     if unknown:

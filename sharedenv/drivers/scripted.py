@@ -126,7 +126,7 @@ from sharedenv.observation import (
     VISIBILITY,
     vehicles,
 )
-from sharedenv.validation import check_fields, check_range, positive, ranged
+from sharedenv.validation import check_fields, check_name, check_range, positive, ranged
 
 __all__ = ["DriverParams", "ScriptedDriver", "drive_episode", "LANE_WIDTH", "quintic", "sight_speed", "RISK_HORIZON"]
 
@@ -311,8 +311,7 @@ class DriverParams:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if not isinstance(self.name, str) or not self.name:
-            raise ConfigError(f"DriverParams.name = {self.name!r}: expected a non-empty string")
+        check_name(self, "name")
         if not isinstance(self.arm, ArmParams):
             raise ConfigError(f"DriverParams.arm = {self.arm!r}: expected ArmParams")
         for name in ("k_far", "k_near", "k_int"):

@@ -24,10 +24,11 @@ import numpy as np
 
 from sharedenv.config import ACTION_MODES
 from sharedenv.drivers import DriverParams, load_population
+from sharedenv.drivers.population import population_dir
 from sharedenv.episode_log import EpisodeLog
-from sharedenv.files import safe_file_name
+from sharedenv.files import is_explicit_path, safe_file_name
 from sharedenv.kpi import USE_CASES, EpisodeKpis, KpiConfig
-from sharedenv.validation import ConfigError
+from sharedenv.validation import MAX_NAME_LENGTH, ConfigError
 from sharedenv.world.scenario import ScenarioConfig, load_scenario
 
 __all__ = [
@@ -64,6 +65,11 @@ class StudyConfigError(ConfigError):
 def arbitration_for(condition: str, use_case: str) -> str:
     """The arbitration spec of a condition name (``baseline`` / ``shared`` aliases, else the name itself)."""
     return PAPER_CONDITIONS[use_case].get(condition, condition)
+
+
+MAX_EVENTS = 10_000
+"""Largest number of episodes per driver and condition a study accepts (≈ 1 day of simulation per driver and
+condition on one core; a larger request is refused rather than left running for weeks)."""
 
 
 def event_seed(study_seed: int, driver_index: int, event_index: int) -> int:
@@ -123,10 +129,10 @@ class StudyConfig:
             raise StudyConfigError("use_case", f"{self.use_case!r}; allowed one of {USE_CASES}")
         if self.n_events is None:
             object.__setattr__(self, "n_events", DEFAULT_EPISODES[self.use_case])
-        for name, low in (("n_events", 1), ("seed", 0), ("workers", 1)):
+        for name, low, high in (("n_events", 1, MAX_EVENTS), ("seed", 0, 2**63 - 1), ("workers", 1, 1024)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise StudyConfigError(name, f"{v!r}; allowed an integer ≥ {low}")
+            if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high:
+                raise StudyConfigError(name, f"{v!r}; allowed an integer in [{low}, {high}]")
         nd = self.n_drivers
         if nd is not None and (isinstance(nd, bool) or not isinstance(nd, int) or nd < 1):
             raise StudyConfigError("n_drivers", f"{self.n_drivers!r}; allowed None or an integer ≥ 1")
@@ -135,8 +141,10 @@ class StudyConfig:
         if self.action_mode not in ACTION_MODES:
             raise StudyConfigError("action_mode", f"{self.action_mode!r}; allowed one of {ACTION_MODES}")
         object.__setattr__(self, "conditions", tuple(self.conditions))
-        if not self.conditions or not all(isinstance(c, str) and c.strip() for c in self.conditions):
-            raise StudyConfigError("conditions", f"{self.conditions!r}; expected at least one non-empty name")
+        if not self.conditions or not all(isinstance(c, str) and c.strip() and c.isprintable()
+                                          and len(c) <= MAX_NAME_LENGTH for c in self.conditions):
+            raise StudyConfigError("conditions", f"{self.conditions!r}; expected at least one non-empty name of "
+                                                 f"at most {MAX_NAME_LENGTH} printable characters")
         if len(set(self.conditions)) != len(self.conditions):
             raise StudyConfigError("conditions", f"{self.conditions!r}: names must be unique")
         from sharedenv.control.arbitration import make_arbitration
@@ -169,8 +177,10 @@ class StudyConfig:
 
     @property
     def recorded(self) -> bool:
-        """True when ``drivers`` is a folder of recorded sessions (scored, not simulated)."""
-        return Path(self.drivers).is_dir()
+        """True when ``drivers`` is a folder of recorded sessions (scored, not simulated); a shipped population
+        name always means the population, even if a folder of that name exists in the current folder."""
+        shipped = not is_explicit_path(self.drivers) and (population_dir() / f"{self.drivers}.toml").is_file()
+        return not shipped and Path(self.drivers).is_dir()
 
     def recorded_sessions(self) -> dict[str, list[Path]]:
         """Recorded episode logs per driver: ``DRIVERS/<driver>/*.episode.npz`` (the episode logs that

@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from sharedenv.files import read_text
 from sharedenv.study.stats import TestResult, paired_wilcoxon, with_holm
 
 __all__ = [
@@ -107,14 +108,15 @@ def _cell(path: str, row: int, line: int, col: str, raw: str | None, low: int, h
 def read_responses(path: str | Path) -> list[Response]:
     """Read and validate a responses CSV (format in the module docstring)."""
     name = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise QuestionnaireError(f"{name}: cannot read ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise QuestionnaireError(f"{name}: not a UTF-8 text CSV (byte {exc.start}: {exc.reason})") from None
+    text = read_text(path, QuestionnaireError, "responses CSV")
     reader = csv.DictReader(text.splitlines())
-    header = [h.strip() for h in (reader.fieldnames or [])]
+    try:
+        header = [h.strip() for h in (reader.fieldnames or [])]
+    except csv.Error as exc:
+        raise QuestionnaireError(f"{name}: header is not valid CSV ({exc})") from None
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if repeated:
+        raise QuestionnaireError(f"{name}: header repeats column(s) {repeated}; each column once")
     reader.fieldnames = header
     missing = [c for c in ("participant", "condition", *_VDL_COLS) if c not in header]
     if missing:
@@ -125,24 +127,27 @@ def read_responses(path: str | Path) -> list[Response]:
         raise QuestionnaireError(f"{name}: ad-hoc columns are all or none; missing {absent}")
     out: list[Response] = []
     seen: dict[tuple[str, str], int] = {}
-    for row_no, rec in enumerate(reader, start=1):
-        line = reader.line_num
-        if None in rec:
-            raise QuestionnaireError(f"{name}: row {row_no} (line {line}): more cells than header columns")
-        ids = []
-        for col in ("participant", "condition"):
-            v = (rec.get(col) or "").strip()
-            if not v:
-                raise QuestionnaireError(f"{name}: row {row_no} (line {line}), column {col!r}: missing value")
-            ids.append(v)
-        key = (ids[0], ids[1])
-        if key in seen:
-            raise QuestionnaireError(f"{name}: row {row_no} (line {line}), column 'condition': participant "
-                                     f"{key[0]!r} already answered condition {key[1]!r} in row {seen[key]}")
-        seen[key] = row_no
-        vdl = tuple(_cell(name, row_no, line, c, rec.get(c), 1, 5) for c in _VDL_COLS)
-        adhoc = tuple(_cell(name, row_no, line, c, rec.get(c), 1, 9) for c in adhoc_cols) or None
-        out.append(Response(key[0], key[1], vdl, adhoc))
+    try:
+        for row_no, rec in enumerate(reader, start=1):
+            line = reader.line_num
+            if None in rec:
+                raise QuestionnaireError(f"{name}: row {row_no} (line {line}): more cells than header columns")
+            ids = []
+            for col in ("participant", "condition"):
+                v = (rec.get(col) or "").strip()
+                if not v:
+                    raise QuestionnaireError(f"{name}: row {row_no} (line {line}), column {col!r}: missing value")
+                ids.append(v)
+            key = (ids[0], ids[1])
+            if key in seen:
+                raise QuestionnaireError(f"{name}: row {row_no} (line {line}), column 'condition': participant "
+                                         f"{key[0]!r} already answered condition {key[1]!r} in row {seen[key]}")
+            seen[key] = row_no
+            vdl = tuple(_cell(name, row_no, line, c, rec.get(c), 1, 5) for c in _VDL_COLS)
+            adhoc = tuple(_cell(name, row_no, line, c, rec.get(c), 1, 9) for c in adhoc_cols) or None
+            out.append(Response(key[0], key[1], vdl, adhoc))
+    except csv.Error as exc:
+        raise QuestionnaireError(f"{name}: line {reader.line_num}: not valid CSV ({exc})") from None
     if not out:
         raise QuestionnaireError(f"{name}: no data rows")
     return out
@@ -233,6 +238,8 @@ def score(responses: Sequence[Response]) -> dict[str, ConditionScores]:
 def compare(responses: Sequence[Response], a: str, b: str) -> dict[str, TestResult]:
     """Paired Wilcoxon (b vs a, per participant): usefulness, satisfying, each ad-hoc item; Holm-adjusted."""
     by = {(r.participant, r.condition): r for r in responses}
+    if a == b:
+        raise QuestionnaireError(f"conditions: {a!r} named twice; compare two different conditions")
     for cond in (a, b):
         if cond not in {r.condition for r in responses}:
             raise QuestionnaireError(f"condition {cond!r} not in the responses ({_conditions(responses)})")

@@ -49,13 +49,13 @@ import numpy as np
 from sharedenv.config import ENV_IDS
 from sharedenv.drivers import DriverParams
 from sharedenv.drivers.scripted import drive_episode
-from sharedenv.episode_log import EpisodeLog
+from sharedenv.episode_log import EpisodeLog, LogFormatError
 from sharedenv.files import write_atomic
 from sharedenv.kpi import EpisodeKpis, episode_kpis
 from sharedenv.study.digest import _fingerprint, code_digest
 from sharedenv.study.jobs import Batch, EpisodeResult, Job, StudyConfig, StudyConfigError, arbitration_for, make_jobs
 from sharedenv.study.report import EpisodeRecord, write_report
-from sharedenv.study.storage import _load, _store
+from sharedenv.study.storage import _load, _store, claim_study_folder
 from sharedenv.world.scenario import ScenarioConfig
 
 __all__ = ["StudyResult", "Backend", "run_episode", "run_batch", "local_backend", "run_study", "kpi_table"]
@@ -200,6 +200,7 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
         return _score_recorded(config)
     t_start = time.perf_counter()
     out = Path(config.out)
+    claim_study_folder(out)
     root = out / "episodes"
     scenario = config.scenario_config()
     kpi = config.kpi_config()
@@ -266,6 +267,7 @@ def _score_recorded(config: StudyConfig) -> StudyResult:
     ``meta["arbitration"]``; its seed is ``meta["seed"]`` (or its file index). ``n_events`` does not apply.
     """
     t_start = time.perf_counter()
+    claim_study_folder(Path(config.out))
     sessions = config.recorded_sessions()
     drivers = sorted(sessions)[: config.n_drivers] if config.n_drivers is not None else sorted(sessions)
     by_arbitration = {arbitration_for(c, config.use_case): c for c in config.conditions}
@@ -273,15 +275,20 @@ def _score_recorded(config: StudyConfig) -> StudyResult:
     first: dict[str, tuple[EpisodeKpis, Path]] = {}
     for name in drivers:
         for i, path in enumerate(sessions[name]):
-            log = EpisodeLog.load(path)
+            try:
+                log = EpisodeLog.load(path)
+            except LogFormatError as exc:
+                raise StudyConfigError("drivers", f"recorded session {exc}") from None
             if log.meta.get("use_case", config.use_case) != config.use_case:
                 continue
             cond = log.meta.get("condition") or by_arbitration.get(str(log.meta.get("arbitration")))
             if cond not in records:
                 continue
             seed = log.meta.get("seed")
+            if isinstance(seed, bool) or not isinstance(seed, int):
+                seed = i                            # no usable seed recorded: the file index
             kpis = episode_kpis(log, config.use_case, config.kpi_config())
-            records[cond].append(EpisodeRecord(name, int(seed) if seed is not None else i, kpis))
+            records[cond].append(EpisodeRecord(name, seed, kpis))
             if cond not in first or (kpis.events and not first[cond][0].events):
                 first[cond] = (kpis, path)
     empty = [c for c, r in records.items() if not r]

@@ -9,7 +9,10 @@ larger. All p-values are two-sided.
   undefined (None / NaN, or inf - inf) are dropped (counted in the note); zero differences are dropped
   (Wilcoxon's convention). The null distribution of W+ (sum of the mid-ranks of |d| with d > 0) is
   computed *exactly* by dynamic programming over the doubled mid-ranks, so it is exact with ties too (for
-  untied data it equals scipy's ``method="exact"``). Effect size: matched-pairs rank-biserial correlation
+  untied data it equals scipy's ``method="exact"``); its cost grows as n³, so above ``EXACT_MAX_PAIRS`` (400)
+  non-zero differences the normal approximation with the tie-corrected variance Σr²/4 and a continuity
+  correction is used instead (named in the note; at n = 400 it differs from the exact p by ≈ 1e-3 or less).
+  Effect size: matched-pairs rank-biserial correlation
   ``r = (W+ - W-) / (W+ + W-)`` in [-1, 1] (Kerby 2014). With 8 drivers the smallest reachable p is 2/2^8
   = 0.0078.
 * :func:`mann_whitney` — event-level (independent samples) U test, scipy's ``mannwhitneyu`` (exact for
@@ -103,6 +106,18 @@ def _dropped(n: int) -> str:
     return f"{n} undefined value(s) dropped" if n else ""
 
 
+EXACT_MAX_PAIRS = 400
+"""Largest number of non-zero paired differences whose Wilcoxon p is computed exactly (O(n³) work)."""
+
+
+def _signed_rank_normal_p(ranks: np.ndarray, w_plus: float) -> float:
+    """Two-sided normal-approximation p of W+ (tie-corrected variance Σr²/4, continuity correction 0.5)."""
+    mean = 0.5 * float(ranks.sum())
+    sd = math.sqrt(float((ranks * ranks).sum()) / 4.0)
+    z = max(abs(w_plus - mean) - 0.5, 0.0) / sd
+    return min(1.0, 2.0 * float(_sps.norm.sf(z)))
+
+
 def _signed_rank_exact_p(ranks2: np.ndarray, w2: int) -> float:
     """Two-sided exact p of W+ given doubled (integer) mid-ranks ``ranks2`` and the observed doubled W+."""
     total = int(ranks2.sum())
@@ -134,9 +149,12 @@ def paired_wilcoxon(a: Sequence[float], b: Sequence[float]) -> TestResult:
     ranks2 = np.rint(2.0 * ranks).astype(int)
     w_plus = float(ranks[nz > 0].sum())
     w_minus = float(ranks[nz < 0].sum())
-    p = _signed_rank_exact_p(ranks2, int(round(2.0 * w_plus)))
+    exact = len(nz) <= EXACT_MAX_PAIRS
+    p = (_signed_rank_exact_p(ranks2, int(round(2.0 * w_plus))) if exact
+         else _signed_rank_normal_p(ranks, w_plus))
     r = (w_plus - w_minus) / (w_plus + w_minus)
-    note = _note("exact", f"{zeros} zero difference(s) dropped" if zeros else "", _dropped(dropped))
+    method = "exact" if exact else f"normal approximation (n > {EXACT_MAX_PAIRS})"
+    note = _note(method, f"{zeros} zero difference(s) dropped" if zeros else "", _dropped(dropped))
     return TestResult("wilcoxon", len(nz), w_plus, p, r, note)
 
 

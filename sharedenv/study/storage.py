@@ -8,9 +8,33 @@ import sys
 from pathlib import Path
 
 from sharedenv.episode_log import EpisodeLog, LogFormatError
-from sharedenv.files import load_json, write_atomic
+from sharedenv.files import check_output_path, load_json, write_atomic
 from sharedenv.kpi import EpisodeKpis, KpiConfig, episode_kpis
-from sharedenv.study.jobs import _FORMAT, EpisodeResult, Job
+from sharedenv.study.jobs import _FORMAT, EpisodeResult, Job, StudyConfigError
+from sharedenv.validation import ConfigError
+
+STUDY_MARKER = ".sharedenv-study"
+"""The file that marks a folder as a study's output folder (written by the study, checked before writing)."""
+
+
+def claim_study_folder(out: Path) -> None:
+    """Make ``out`` a study folder, refusing one that holds somebody else's files.
+
+    ``out`` may be missing (created), empty, or a folder a study wrote before (it holds :data:`STUDY_MARKER`,
+    or ``study.json`` for folders written before the marker existed); anything else — a file, a folder with
+    other content, a folder that cannot be written — raises :class:`StudyConfigError` for ``out``, before
+    anything is simulated or written.
+    """
+    if out.exists() and not out.is_dir():
+        raise StudyConfigError("out", f"{out} is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not ((out / STUDY_MARKER).is_file() or (out / "study.json").is_file()):
+        raise StudyConfigError("out", f"{out} holds files that no study wrote (no {STUDY_MARKER}); a study "
+                                      "writes only into a new, an empty or its own folder")
+    try:
+        check_output_path(out / STUDY_MARKER, "study folder")
+        write_atomic(out / STUDY_MARKER, "written by sharedenv study: this folder's files may be replaced\n")
+    except (ConfigError, OSError) as exc:
+        raise StudyConfigError("out", str(exc)) from None
 
 
 def _store(result: EpisodeResult, root: Path, fingerprint: str) -> None:

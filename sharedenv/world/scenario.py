@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from sharedenv.config import USE_CASES, from_mapping, load_toml, merge_mappings
-from sharedenv.validation import ConfigError, check_fields, interval, one_of, ranged
+from sharedenv.files import is_explicit_path
+from sharedenv.validation import ConfigError, check_fields, check_name, interval, one_of, ranged
 from sharedenv.world.acc import AccParams
 from sharedenv.world.road import RoadConfig
 
@@ -200,6 +201,13 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        check_name(self, "name")
+        v_max = max(self.ego.speed[1], self.acc.set_speed, self.acc.overtake_speed)
+        reach = self.ego.s0 + v_max * self.duration
+        if reach > self.road.length:
+            raise ConfigError(f"ScenarioConfig.road.length = {self.road.length!r} m is shorter than the episode: "
+                              f"s0 + v_max·duration = {self.ego.s0:g} + {v_max:g}·{self.duration:g} = {reach:g} m "
+                              f"(v_max: the largest ego speed, ACC set speed or overtake speed)")
 
 
 # ------------------------------------------------------------------------------------------- loading
@@ -238,7 +246,7 @@ def load_scenario(spec: str | Path | Mapping[str, Any] | ScenarioConfig = "corre
         merged = merge_mappings(spec, overrides or {})
         return load_scenario(base, overrides=merged)
     path = Path(spec)
-    if isinstance(spec, str) and not spec.endswith(".toml") and "/" not in spec and "\\" not in spec:
+    if not is_explicit_path(spec):          # a shipped name: never shadowed by a file in the current folder
         entry = _scenario_dir() / f"{spec}.toml"
         if not entry.is_file():
             raise ConfigError(
