@@ -44,6 +44,7 @@ import dataclasses
 import io
 import json
 import math
+import re
 import sys
 import zlib
 from collections.abc import Mapping, Sequence
@@ -53,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.config import ConfigError, merge_mappings
-from sharedenv.files import load_toml, safe_file_name, write_atomic
+from sharedenv.files import load_toml, write_atomic
 from sharedenv.kpi import USE_CASES
 from sharedenv.study.jobs import StudyConfig, StudyConfigError, make_jobs
 from sharedenv.study.report import EpisodeRecord
@@ -66,6 +67,11 @@ __all__ = ["SweepError", "Variant", "Population", "ScenarioVariant", "Row", "Swe
 
 class SweepError(ConfigError):
     """An invalid sweep file: the message names the file and the key."""
+
+
+def _safe(name: str) -> str:
+    """A readable folder name of a row label (lossy: labels that map to the same name are refused on load)."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", name)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,7 +138,7 @@ class SweepConfig:
                 for s in self.scenarios:
                     parts = [v.name] + ([p.name] if len(self.populations) > 1 else []) + (
                         [s.name] if len(self.scenarios) > 1 else [])
-                    out.append(Row(v, p, s, "__".join(safe_file_name(x) for x in parts)))
+                    out.append(Row(v, p, s, "__".join(_safe(x) for x in parts)))
         return out
 
     def study_config(self, row: Row, out: str | Path, workers: int = 2) -> StudyConfig:
@@ -193,9 +199,9 @@ def _check(path: str, where: str, table: Any, spec: Mapping[str, tuple[type, ...
 def _names_unique(path: str, table: str, names: Sequence[str]) -> None:
     seen: set[str] = set()
     for n in names:
-        if not n.strip() or safe_file_name(n) in seen:
+        if not n.strip() or _safe(n) in seen:
             raise SweepError(f"{path}: {table}.name: {n!r} is empty or not unique")
-        seen.add(safe_file_name(n))
+        seen.add(_safe(n))
 
 
 def _variants(path: str, entries: list[Any]) -> tuple[Variant, ...]:

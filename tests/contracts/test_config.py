@@ -31,7 +31,7 @@ def test_table2_defaults_and_top_level_export() -> None:
 
 
 def test_negative_mass_names_field() -> None:
-    with pytest.raises(ConfigError, match=r"VehicleParams\.m = -1650.0.*allowed \(0.0, inf\]"):
+    with pytest.raises(ConfigError, match=r"VehicleParams\.m = -1650.0.*allowed \[500.0, 5000.0\]"):
         VehicleParams(m=-1650.0)
     with pytest.raises(ConfigError, match=r"VehicleParams\.m"):
         dataclasses.replace(VehicleParams(), m=0.0)

@@ -190,7 +190,7 @@ def test_bad_scenario_overrides(overrides: dict[str, Any], named: str) -> None:
     ("use_case = 'corrective'\n[truck]\nlength = 100.0\n", "TruckConfig.length = 100.0"),
     ("use_case = 'corrective'\n[road]\nlane_width = 'wide'\n", "lane_width"),
     ("use_case = 'corrective'\nroad = 3\n", "road"),
-    ("\x00\x01binary", "invalid TOML"),
+    ("\x00\x01binary", "NUL character"),
 ])
 def test_bad_scenario_files(tmp_path: Path, text: str, named: str) -> None:
     path = tmp_path / "bad.toml"
@@ -245,9 +245,21 @@ def test_bad_population_files(tmp_path: Path, text: str, named: str) -> None:
 
 
 def test_missing_population_names_the_shipped_ones(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="no such population") as err:
-        load_population(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError, match="no such shipped population") as err:
+        load_population("nope")
     assert "default" in str(err.value)
+    with pytest.raises(ConfigError, match="file not found"):
+        load_population(tmp_path / "nope.toml")
+
+
+def test_a_file_in_the_current_folder_never_shadows_a_shipped_population(tmp_path: Path, monkeypatch) -> None:
+    """A file or folder named like a shipped population is used only when named as a path (./default.toml)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "default").write_text("not toml [")
+    (tmp_path / "default.toml").write_text('[[driver]]\nname = "mine"\n')
+    assert len(load_population("default")) == 8
+    assert [d.name for d in load_population("./default.toml")] == ["mine"]
+    assert [d.name for d in load_population("default.toml")] == ["mine"]
 
 
 # ------------------------------------------------------------------------------------------------ episode logs
@@ -446,8 +458,8 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["train"], "required: use_case"),
     (["train", "corrective", "--algo", "dqn"], "--algo: invalid choice: 'dqn'"),
     (["train", "corrective", "--timesteps", "x"], "--timesteps"),
-    (["train", "corrective", "--timesteps", "-5"], "timesteps = -5"),
-    (["train", "corrective", "--n-envs", "0"], "n_envs = 0"),
+    (["train", "corrective", "--timesteps", "-5"], "--timesteps: -5"),
+    (["train", "corrective", "--n-envs", "0"], "--n-envs: 0"),
     (["questionnaire"], "required: responses"),
     (["questionnaire", "/nonexistent/responses.csv"], "/nonexistent/responses.csv"),
     (["sweep"], "required: SWEEP.toml"),
@@ -531,7 +543,7 @@ class _Tampered:
     ({"authority": float("inf")}, "authority = inf"),
     ({"authority": "4"}, "authority = '4'"),
     ({"mode": "panic"}, "mode = 'panic'"),
-    ({"ey_lower": np.zeros(5)}, "ey_lower must have shape (31,)"),
+    ({"ey_lower": np.zeros(5)}, "ey_lower: expected 31 numbers"),
 ])
 def test_bad_user_arbitration_decision_raises_before_any_state_change(fields: dict[str, Any], named: str) -> None:
     bad = CorrectiveEnv(_Tampered(**fields), scenario=SHORT)
