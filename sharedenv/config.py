@@ -335,6 +335,8 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} = {value!r}: expected a number")
+        if isinstance(value, int) and abs(value) > 2**53:
+            raise ConfigError(f"{where} = {value!r}: an integer this large has no exact float value")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):

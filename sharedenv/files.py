@@ -22,6 +22,7 @@ import tempfile
 import time
 import tomllib
 import zipfile
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -192,7 +193,7 @@ def load_npz(path: str | Path, error: type[ValueError] = ConfigError,
             raise error(f"{path}: {what} inflates to {total} bytes; at most {MAX_NPZ_BYTES} are read")
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, NotImplementedError, RuntimeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError) as exc:
         if isinstance(exc, error):
             raise
         raise error(f"{path}: not a readable {what} ({type(exc).__name__}: {exc})") from None

@@ -384,9 +384,10 @@ def test_the_mutators_reach_every_class() -> None:
 
 
 def test_hostile_values_are_refused_in_a_scenario(tmp_path: Path) -> None:
-    """Each hostile value in a numeric scenario field gives ConfigError naming the file and the key."""
+    """Each hostile value in a numeric scenario field gives ConfigError naming the file and the key (TOML's own
+    integer spellings 0x10 and 1_0 are valid durations)."""
     src = (ROOT / "scenarios" / "corrective.toml").read_text(encoding="utf-8")
-    for i, value in enumerate(HOSTILE):
+    for i, value in enumerate(v for v in HOSTILE if v not in ("0x10", "1_0")):
         bad = tmp_path / f"h{i}.toml"
         bad.write_text(src.replace("duration = 40.0", f"duration = {value}", 1), encoding="utf-8")
         with pytest.raises(ConfigError) as err:
