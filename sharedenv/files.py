@@ -154,26 +154,26 @@ def read_text(path: str | Path, error: type[ValueError] = ConfigError, what: str
     return text
 
 
-def load_toml(path: str | Path, error: type[ValueError] = ConfigError) -> dict[str, Any]:
-    """Parse a TOML file read by :func:`read_text`; ``error`` names the file and the TOML problem."""
+def _parse(path: str | Path, error: type[ValueError], fmt: str, parse: Callable[[str], Any],
+           decode_error: type[Exception]) -> Any:
+    """Parse the text of ``path`` (read by :func:`read_text`); ``error`` names the file and the problem."""
     text = read_text(path, error)
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{path}: invalid TOML: {exc}") from None
+        return parse(text)
+    except decode_error as exc:
+        raise error(f"{path}: invalid {fmt}: {exc}") from None
     except RecursionError:
-        raise error(f"{path}: invalid TOML: nested too deeply") from None
+        raise error(f"{path}: invalid {fmt}: nested too deeply") from None
+
+
+def load_toml(path: str | Path, error: type[ValueError] = ConfigError) -> dict[str, Any]:
+    """Parse a TOML file read by :func:`read_text`; ``error`` names the file and the TOML problem."""
+    return _parse(path, error, "TOML", tomllib.loads, tomllib.TOMLDecodeError)  # type: ignore[no-any-return]
 
 
 def load_json(path: str | Path, error: type[ValueError] = ConfigError) -> Any:
     """Parse a JSON file read by :func:`read_text`; ``error`` names the file and the JSON problem."""
-    text = read_text(path, error)
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise error(f"{path}: invalid JSON: {exc}") from None
-    except RecursionError:
-        raise error(f"{path}: invalid JSON: nested too deeply") from None
+    return _parse(path, error, "JSON", json.loads, json.JSONDecodeError)
 
 
 def load_npz(path: str | Path, error: type[ValueError] = ConfigError,

@@ -268,6 +268,7 @@ def _condition(records: Sequence[EpisodeRecord], use_case: str, config: KpiConfi
             "overtakes_completed_total": sum(k.overtakes_completed for k in eps),
             "episodes_crashed": sum(k.crashed for k in eps),
             "episodes_road_departure": sum(k.road_departure for k in eps),
+            "episodes_diverged": sum(k.diverged for k in eps),
             "duration_total": float(sum(k.duration for k in eps)),
         },
         "per_driver": _driver_summary(records, use_case),
@@ -576,7 +577,8 @@ def render_report(kpis: Mapping[str, Any], figures: Mapping[str, str] | None = N
                        ("torque_rate_max", "max torque-rate magnitude dT_mpc/dt [N·m/s]"),
                        ("overtakes_completed_total", "completed overtakes"),
                        ("episodes_crashed", "episodes ending in a crash"),
-                       ("episodes_road_departure", "episodes ending in a road departure")):
+                       ("episodes_road_departure", "episodes ending in a road departure"),
+                       ("episodes_diverged", "episodes ending in a numerical failure (not crashes)")):
         lines.append(f"| {label} | " + " | ".join(_f(conds[n]["episodes_kpis"][key]) for n in names) + " |")
     lines.append("")
 
