@@ -168,7 +168,8 @@ def _parse(path: str | Path, error: type[ValueError], fmt: str, parse: Callable[
 
 def load_toml(path: str | Path, error: type[ValueError] = ConfigError) -> dict[str, Any]:
     """Parse a TOML file read by :func:`read_text`; ``error`` names the file and the TOML problem."""
-    return _parse(path, error, "TOML", tomllib.loads, tomllib.TOMLDecodeError)  # type: ignore[no-any-return]
+    data: dict[str, Any] = _parse(path, error, "TOML", tomllib.loads, tomllib.TOMLDecodeError)
+    return data
 
 
 def load_json(path: str | Path, error: type[ValueError] = ConfigError) -> Any:
