@@ -242,6 +242,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         K_arm, B_arm, torque limit) for this episode, e.g. per driver of a population (without it: the
         constructor's). The arm and the NMPC backend are recorded in the log's meta.
         """
+        if isinstance(seed, bool):      # Gymnasium would take True as seed 1
+            raise ValueError(f"reset: seed = {seed!r}: expected an integer ≥ 0 or None")
         super().reset(seed=seed)
         options = dict(options or {})
         arm = options.pop("driver_arm", None)

@@ -86,6 +86,12 @@ def test_implausible_plant_parameters_are_refused(vehicle: dict[str, float]) -> 
         CorrectiveEnv(plant={"vehicle": vehicle})
 
 
+def test_a_boolean_seed_is_refused() -> None:
+    env = CorrectiveEnv(scenario={"duration": 0.2})
+    with pytest.raises(ValueError, match="seed = True"):
+        env.reset(seed=True)
+
+
 def test_config_keywords_take_an_instance_or_a_table_only() -> None:
     assert CorrectiveEnv(plant={"vehicle": {"m": 1500.0}}).plant_config.vehicle.m == 1500.0
     assert CorrectiveEnv(plant=PlantConfig(vehicle=VehicleParams(m=1600.0))).plant_config.vehicle.m == 1600.0
