@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from sharedenv.files import write_atomic
+from sharedenv.files import check_output_path, write_atomic
 from sharedenv.study.questionnaire import (
     QuestionnaireError,
     compare,
@@ -36,6 +36,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"sharedenv questionnaire: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(args.responses).resolve().parent
+    check_output_path(out / "questionnaire.json", "--out")
     print(format_table(scores, tests))
     plot_acceptance(scores, out / "acceptance.png")
     if any(s.adhoc is not None for s in scores.values()):

@@ -340,6 +340,13 @@ def test_bad_questionnaire_conditions_are_refused(conditions: str, named: str, t
     assert rc == 2 and named in err
 
 
+def test_questionnaire_out_is_checked_first(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    p = _csv(tmp_path, HEADER, ["P1,a,1,2,3,4,5,1,2,3,4", "P1,b,2,2,3,4,5,1,2,3,4"])
+    (tmp_path / "afile").write_text("x")
+    rc, err = _cli(["questionnaire", str(p), "--out", str(tmp_path / "afile")], capsys)
+    assert rc == 2 and "is a file, not a folder" in err and not (tmp_path / "acceptance.png").exists()
+
+
 def test_the_wilcoxon_test_stays_bounded_on_large_inputs() -> None:
     rng = np.random.default_rng(0)
     a = rng.normal(size=EXACT_MAX_PAIRS)
