@@ -45,12 +45,13 @@ slack (e_y, soft); G_r R⁻¹ ± slack (ψ̇, soft); G_T R⁻¹ (torque, hard)] 
 the previous rate plan shifted by one stage (last move repeated) and DAQP's previous working set unshifted (cold
 retries on failure). Backends: "compiled" — the QP build is CasADi-generated C of the model linearisation plus a
 hand-written dense kernel (sharedenv/control/nmpc/kernel.py), compiled with gcc, cached in $SHAREDENV_CACHE or
-~/.cache/sharedenv keyed by a hash of the C sources, called through ctypes on preallocated buffers; "casadi" —
-the same QP build as one CasADi MX Function evaluated by CasADi's virtual machine (no compiler needed; also the
-reference the tests compare the kernel with); "auto" — compiled if the cache holds it or gcc can build it, else
-"casadi". Both call DAQP's C API (libdaqp.so of the casadi wheel) through ctypes. Solver "converged": the same
-problem as a multiple-shooting NLP solved by IPOPT to tol 1e-10 (verification), warm-started with the shifted
-plan.
+~/.cache/sharedenv keyed by a hash of the C sources, verified before it is loaded (owner, permissions, SHA-256
+manifest, self-test QP: :mod:`sharedenv.control.nmpc.codegen`), called through ctypes on preallocated buffers;
+"casadi" — the same QP build as one CasADi MX Function evaluated by CasADi's virtual machine (no compiler needed; also
+the reference the tests compare the kernel with); "auto" — compiled if the cache holds it or gcc can build it, else
+"casadi" (with a ``RuntimeWarning`` when the cache cannot be trusted or used). Both call DAQP's C API (libdaqp.so of
+the casadi wheel) through ctypes. Solver "converged": the same problem as a multiple-shooting NLP solved by IPOPT to
+tol 1e-10 (verification), warm-started with the shifted plan.
 
 Fallback (never raises for numeric trouble): on a non-finite input, an inconsistent corridor
 (ey_lower > ey_upper), a QP/NLP failure status or a non-finite / out-of-bound answer, the solve returns the
