@@ -380,7 +380,9 @@ class SessionLog:
             if a.shape != shape or a.dtype.kind not in "biuf":
                 raise LogFormatError(f"{path}: session log array {k!r} has shape {a.shape} and dtype {a.dtype}, "
                                      f"expected a numeric array of shape {shape}")
-            bad = np.isnan(a) if k.startswith("info_") else ~np.isfinite(a)     # info may hold inf (no TTC)
+            if k.startswith("info_"):       # info values may be inf (no TTC) or NaN (a key the env did not give)
+                continue
+            bad = ~np.isfinite(a)
             if bad.any():
                 raise LogFormatError(f"{path}: session log array {k!r} holds {a.flat[int(np.argmax(bad))]} at "
                                      f"row {int(np.argmax(bad.reshape(n, -1).any(axis=1)))}")

@@ -145,7 +145,6 @@ def _check_session_log(obj: Any, raw: bytes) -> None:
     assert len(obj.action) == n and len(obj.obs) == n
     assert all(len(v) == n for v in obj.info.values())
     assert np.isfinite(obj.t).all() and np.isfinite(obj.action).all() and np.isfinite(np.asarray(obj.obs)).all()
-    assert not any(np.isnan(v).any() for v in obj.info.values())
 
 
 def _check_questionnaire(obj: Any, raw: bytes) -> None:
