@@ -21,12 +21,14 @@ larger. All p-values are two-sided.
   yes-proportions ``(n_ba - n_ab) / n``.
 * :func:`holm` — Holm's step-down adjustment across KPIs; entries without a p-value are left out and stay
   None.
-* :func:`wilson_interval` — Wilson score interval of a proportion k/n (Wilson 1927; Brown, Cai & DasGupta
-  2001 recommend it over the Wald interval for small n): centre ``(k + z²/2)/(n + z²)``, half width
-  ``z·sqrt(k(n−k)/n + z²/4)/(n + z²)``; z = 1.96 for 95 %.
-* :func:`bootstrap_median_interval` — percentile bootstrap interval of a median (Efron & Tibshirani 1993),
-  ``resamples`` draws from a fixed-seed generator, so equal inputs give equal intervals; inf values are
-  valid (a median may be inf).
+* :func:`wilson` / :func:`wilson_interval` — Wilson score interval of a proportion k/n (Wilson 1927; Brown,
+  Cai & DasGupta 2001 recommend it over the Wald interval for small n), scipy's
+  ``binomtest(k, n).proportion_ci(method="wilson")``.
+* :func:`bootstrap_ci` / :func:`bootstrap_median_interval` — percentile bootstrap interval of a median or a
+  mean (Efron & Tibshirani 1993), scipy's ``bootstrap(method="percentile")`` drawing its resamples from the
+  caller's seeded generator, so equal inputs give equal intervals; the bounds are the outward order statistics
+  of the bootstrap distribution (numpy's "lower" / "higher" quantiles). inf values are valid (a median may be
+  inf: the median of [x, inf] is inf, never nan). A single value gives the degenerate interval [x, x].
 
 Degenerate inputs never raise: fewer than 2 usable pairs / an empty sample gives ``p_value = None`` and a
 note; all differences zero (or all values equal, or no discordant pairs) gives ``p_value = 1.0``, effect 0
@@ -37,7 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import statistics
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -196,42 +198,50 @@ def with_holm(results: Mapping[str, TestResult]) -> dict[str, TestResult]:
 
 # ------------------------------------------------------------------------------------------- intervals
 
-def _z(confidence: float) -> float:
-    return statistics.NormalDist().inv_cdf(0.5 + confidence / 2.0)
-
-
 def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float | None, float | None, float | None]:
-    """Proportion k/n and its Wilson score interval; (None, None, None) for n = 0."""
+    """Proportion k/n and its Wilson score interval (scipy); (None, None, None) for n = 0."""
     if n == 0:
         return None, None, None
-    z = _z(confidence)
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    ci = _sps.binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return k / n, (0.0 if k == 0 else float(ci.low)), (1.0 if k == n else float(ci.high))  # exact ends
 
 
-def _median_rows(samples: np.ndarray) -> np.ndarray:
-    """Row medians that keep inf meaningful (the middle of [x, inf] is inf, never nan)."""
-    s = np.sort(samples, axis=-1)
-    n = s.shape[-1]
-    lo, hi = s[..., (n - 1) // 2], s[..., n // 2]
+def _median(samples: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Medians along ``axis`` that keep inf meaningful (the middle of [x, inf] is inf, never nan)."""
+    s = np.sort(samples, axis=axis)
+    n = s.shape[axis]
+    lo, hi = np.take(s, (n - 1) // 2, axis=axis), np.take(s, n // 2, axis=axis)
     with np.errstate(invalid="ignore"):  # inf - inf in the branch np.where discards
         return np.where(lo == hi, lo, lo + 0.5 * (hi - lo))
 
 
+def _mean(samples: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(samples, axis=axis)
+
+
 def bootstrap_ci(values: Sequence[float], stat: str, confidence: float, resamples: int,
                  rng: np.random.Generator) -> tuple[float | None, float | None, float | None]:
-    """``stat`` ("median" or "mean") of ``values`` with a percentile-bootstrap interval; None when empty."""
+    """``stat`` ("median" or "mean") of ``values`` with a percentile-bootstrap interval (scipy) drawn from
+    ``rng``; None when empty, [x, x] for a single value."""
     a = np.asarray(values, dtype=float)
     if len(a) == 0:
         return None, None, None
-    f = _median_rows if stat == "median" else (lambda x: np.mean(x, axis=-1))
-    boot = np.sort(f(a[rng.integers(0, len(a), size=(resamples, len(a)))]))
+    f = _median if stat == "median" else _mean
+    v = float(f(a))
+    if len(a) == 1:
+        return v, v, v
+    with warnings.catch_warnings(), np.errstate(invalid="ignore"):  # scipy's own bounds/std error with inf
+        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", _sps.DegenerateDataWarning)
+        res = _sps.bootstrap((a,), f, n_resamples=resamples, confidence_level=confidence, method="percentile",
+                             vectorized=True, rng=rng)
+    # the bounds are the outward order statistics of the bootstrap distribution: scipy's linear interpolation
+    # between two inf resamples gives nan (an inf median is a valid TTC outcome)
     alpha = (1.0 - confidence) / 2.0
-    lo = boot[int(math.floor(alpha * (resamples - 1)))]
-    hi = boot[int(math.ceil((1.0 - alpha) * (resamples - 1)))]
-    return float(f(a[None, :])[0]), float(lo), float(hi)
+    boot = res.bootstrap_distribution
+    lo = np.quantile(boot, alpha, method="lower")
+    hi = np.quantile(boot, 1.0 - alpha, method="higher")
+    return v, float(lo), float(hi)
 
 
 def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float] | None:

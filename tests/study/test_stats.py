@@ -140,3 +140,19 @@ def test_bootstrap_median_interval_deterministic_and_covers_the_median() -> None
     assert bootstrap_median_interval([]) is None and bootstrap_median_interval([None, math.nan]) is None
     lo_inf, hi_inf = bootstrap_median_interval([1.0, 2.0, math.inf, math.inf, math.inf])
     assert hi_inf == math.inf and lo_inf >= 1.0          # inf is a valid value, never NaN
+
+
+def test_bootstrap_bounds_are_outward_order_statistics_of_the_resampled_medians() -> None:
+    """The same resamples drawn by hand: the bounds are the floor/ceil order statistics (no interpolation, so
+    an upper bound between two inf medians is inf, not nan)."""
+    from sharedenv.study.stats import bootstrap_ci
+
+    values = [1.0, 2.0, 3.0, math.inf, math.inf]
+    v, lo, hi = bootstrap_ci(values, "median", 0.9, 400, np.random.default_rng(7))
+    a = np.asarray(values)
+    idx = np.random.default_rng(7).integers(0, len(a), size=(400, len(a)))
+    boot = np.sort(np.sort(a[idx], axis=1)[:, 2])
+    assert v == 3.0 and lo == boot[int(math.floor(0.05 * 399))] and hi == boot[int(math.ceil(0.95 * 399))]
+    assert hi == math.inf
+    m, mlo, mhi = bootstrap_ci([1.0, 2.0, 4.0, 8.0], "mean", 0.95, 300, np.random.default_rng(3))
+    assert m == 3.75 and 1.0 <= mlo < m < mhi <= 8.0
