@@ -8,8 +8,8 @@ Events are matched across conditions by their id ``"<driver>/<seed>/<key>"`` (:f
 names the scheduled situation, see :mod:`sharedenv.kpi`). Events present in some conditions only are listed
 in kpis.json and report.md, never dropped silently.
 
-kpis.json (:func:`build_kpis`, :func:`kpis_json`) — ``{"kpi_version", "use_case", "reference",
-"kpi_config" (the thresholds used), "min_events", "conditions": {name: {...}}, "events": {"ids_only_in":
+kpis.json (:func:`build_kpis`, :func:`kpis_json`) — ``{"kpi_version", "use_case", "reference", "order" (the
+conditions' display order), "kpi_config" (the thresholds used), "min_events", "conditions": {name: {...}}, "events": {"ids_only_in":
 ...}, "tests": {"<name>_vs_<reference>": {...}}}``, keys sorted, floats rounded to ``digits`` (6) decimals,
 non-finite -> null. Per condition:
 
@@ -162,6 +162,25 @@ def _reference(results: Mapping[str, Any], reference: str | None) -> str:
     if reference is not None:
         return reference
     return "baseline" if "baseline" in results else next(iter(results))
+
+
+def _order(results: Mapping[str, Any], ref: str, order: Sequence[str] | None) -> list[str]:
+    """The conditions in the order given (e.g. a study's ``--conditions``); without one, the reference first
+    and the others by name (so the output does not depend on the mapping's order)."""
+    if order is None:
+        return [ref] + sorted(n for n in results if n != ref)
+    names = list(order)
+    if sorted(names) != sorted(results):
+        raise ValueError(f"order {names} must name each condition {sorted(results)} once")
+    return names
+
+
+def _names(kpis: Mapping[str, Any]) -> list[str]:
+    """The conditions of a kpis document in their display order (``order``; a document written before the
+    order was recorded: the reference first, the others by name)."""
+    if "order" in kpis:
+        return list(kpis["order"])
+    return _order(kpis["conditions"], kpis["reference"], None)
 
 
 def _main_metric(use_case: str) -> str:
@@ -332,8 +351,10 @@ def paper_counts(use_case: str) -> dict[str, dict[str, Any]]:
 
 
 def build_kpis(results: Mapping[str, Sequence[EpisodeRecord]], use_case: str, reference: str | None = None,
-               config: KpiConfig = _DEFAULT_CONFIG, digits: int = 6) -> dict[str, Any]:
-    """The kpis.json document (see the module docstring); deterministic for equal inputs in any order."""
+               config: KpiConfig = _DEFAULT_CONFIG, digits: int = 6,
+               order: Sequence[str] | None = None) -> dict[str, Any]:
+    """The kpis.json document (see the module docstring); deterministic for equal inputs in any order.
+    ``order``: the display order of the conditions (``doc["order"]``; default: reference first, then by name)."""
     if use_case not in USE_CASES:
         raise ValueError(f"use_case = {use_case!r}; allowed one of {USE_CASES}")
     if not results:
@@ -348,6 +369,7 @@ def build_kpis(results: Mapping[str, Sequence[EpisodeRecord]], use_case: str, re
         "kpi_version": KPI_VERSION,
         "use_case": use_case,
         "reference": ref,
+        "order": _order(results, ref, order),
         "kpi_config": dataclasses.asdict(config),
         "min_events": MIN_EVENTS,
         "conditions": {name: _condition(recs, use_case, config) for name, recs in data.items()},
@@ -371,15 +393,15 @@ _EVENT_FIELDS = [f.name for f in dataclasses.fields(EventKpis)] + ["outcome"]
 
 
 def write_events_csv(results: Mapping[str, Sequence[EpisodeRecord]], path: str | Path,
-                     digits: int = 6) -> Path:
-    """One row per event: condition, event id, driver, seed, then every EventKpis field (empty cell =
-    inf/undefined)."""
+                     digits: int = 6, order: Sequence[str] | None = None) -> Path:
+    """One row per event: condition (in ``order``, default by name), event id, driver, seed, then every
+    EventKpis field (empty cell = inf/undefined)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["condition", "event_id", "driver", "seed", *_EVENT_FIELDS])
-        for name in sorted(results):
+        for name in (sorted(results) if order is None else order):
             for rec in _sorted(results[name]):
                 for ev in rec.kpis.events:
                     d = _round(ev.as_dict(), digits)
@@ -481,7 +503,7 @@ def render_report(kpis: Mapping[str, Any], figures: Mapping[str, str] | None = N
     pc = paper_counts(use_case)
     conds = kpis["conditions"]
     ref = kpis["reference"]
-    names = [ref] + sorted(n for n in conds if n != ref)
+    names = _names(kpis)
     metric = _main_metric(use_case)
     cfg = kpis["kpi_config"]
     listing = ", ".join(f"`{n}` ({conds[n]['episodes']} episodes, {conds[n]['drivers']} drivers, "
@@ -529,7 +551,7 @@ def render_report(kpis: Mapping[str, Any], figures: Mapping[str, str] | None = N
               f"Verdicts come from the tests on matched events (the same driver, seed and scheduled situation in "
               f"both conditions), Holm-adjusted within each family; with fewer than {kpis['min_events']} "
               "matched events no verdict is given.", ""]
-    for other in names[1:]:
+    for other in (n for n in names if n != ref):
         t = kpis["tests"][f"{other}_vs_{ref}"]
         m = t["matched_events"]
         lines.append(f"`{other}` vs `{ref}`: {m} matched events; {len(t['ids_only_reference'])} only in "
@@ -648,8 +670,8 @@ def safety_figure(kpis: Mapping[str, Any]) -> Any:
     per outcome with 95 % Wilson intervals and n in the legend; the paper's counts beside the overlapping
     panel (hatched; no paper "safe" bar where the paper's counts cannot be exclusive)."""
     plt = _pyplot()
-    use_case, conds, ref = kpis["use_case"], kpis["conditions"], kpis["reference"]
-    names = [ref] + sorted(n for n in conds if n != ref)
+    use_case, conds = kpis["use_case"], kpis["conditions"]
+    names = _names(kpis)
     pc = paper_counts(use_case)
     keys = ("crashes", "near_misses", "off_roads", "road_departures", "safe")
     fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.2), dpi=100, sharey=True)
@@ -714,13 +736,13 @@ _STRIP_BELOW = 10
 
 def plot_distributions(results: Mapping[str, Sequence[EpisodeRecord]], use_case: str, path: str | Path,
                        reference: str | None = None, cap: float = 5.0,
-                       config: KpiConfig = _DEFAULT_CONFIG) -> Path:
+                       config: KpiConfig = _DEFAULT_CONFIG, order: Sequence[str] | None = None) -> Path:
     """TTC (corrective) or DTC (evasive) and lateral deviation per event and condition (Figs. 12, 16): the
     events as points (deterministic jitter), a box from n >= 10, the median with its 95 % bootstrap interval,
     n under each condition, labelled thresholds. Infinite TTC/DTC values are drawn at ``cap`` (s or m)."""
     plt = _pyplot()
     ref = _reference(results, reference)
-    names = [ref] + sorted(n for n in results if n != ref)
+    names = _order(results, ref, order)
     metric = _main_metric(use_case)
     evs = {n: _events(_sorted(results[n])) for n in names}
     fig, axes = plt.subplots(1, 2, figsize=(9.0, 4.2), dpi=100)
@@ -835,17 +857,18 @@ def plot_trace(log: EpisodeLog, use_case: str, path: str | Path, config: KpiConf
 
 def write_report(results: Mapping[str, Sequence[EpisodeRecord]], use_case: str, out_dir: str | Path,
                  reference: str | None = None, trace: EpisodeLog | None = None,
-                 config: KpiConfig = _DEFAULT_CONFIG) -> dict[str, Path]:
-    """Write kpis.json, events.csv, report.md and the figures into ``out_dir``; return their paths."""
+                 config: KpiConfig = _DEFAULT_CONFIG, order: Sequence[str] | None = None) -> dict[str, Path]:
+    """Write kpis.json, events.csv, report.md and the figures into ``out_dir``; return their paths. ``order``:
+    the conditions' order in tables, figures and events.csv (default: reference first, then by name)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    kpis = build_kpis(results, use_case, reference, config)
+    kpis = build_kpis(results, use_case, reference, config, order=order)
     paths = {"kpis": out / "kpis.json"}
     write_atomic(paths["kpis"], kpis_json(kpis))
-    paths["events"] = write_events_csv(results, out / "events.csv")
+    paths["events"] = write_events_csv(results, out / "events.csv", order=kpis["order"])
     paths["safety"] = plot_safety(kpis, out / "safety.png")
     paths["distributions"] = plot_distributions(results, use_case, out / "distributions.png",
-                                                kpis["reference"], config=config)
+                                                kpis["reference"], config=config, order=kpis["order"])
     fig_no = {"corrective": (11, 12, 8), "evasive": (15, 16, 9)}[use_case]
     metric = _main_metric(use_case).upper()
     figures = {f"Safety assessment (cf. Fig. {fig_no[0]})": "safety.png",

@@ -240,7 +240,7 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
                for c in config.conditions}
     trace_job = _trace_job(config, jobs, kpis_of)
     trace = EpisodeLog.load(root / f"{trace_job.stem}.npz")
-    paths = write_report(records, config.use_case, out, trace=trace, config=kpi)
+    paths = write_report(records, config.use_case, out, trace=trace, config=kpi, order=config.conditions)
     kpis = json.loads(paths["kpis"].read_text(encoding="utf-8"))
     paths["study"] = out / "study.json"
     ms = np.concatenate(solve_ms) if solve_ms else np.zeros(0)
@@ -291,7 +291,7 @@ def _score_recorded(config: StudyConfig) -> StudyResult:
     cond = "shared" if "shared" in records else config.conditions[0]
     out = Path(config.out)
     paths = write_report(records, config.use_case, out, trace=EpisodeLog.load(first[cond][1]),
-                         config=config.kpi_config())
+                         config=config.kpi_config(), order=config.conditions)
     kpis_doc = json.loads(paths["kpis"].read_text(encoding="utf-8"))
     paths["study"], paths["timing"] = out / "study.json", out / "timing.json"
     write_atomic(paths["study"], json.dumps({"config": config.as_dict(), "recorded": True,

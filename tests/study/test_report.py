@@ -228,3 +228,19 @@ def test_bad_inputs() -> None:
         build_kpis(study(), "overtake")
     with pytest.raises(ValueError, match="reference"):
         build_kpis(study(), "corrective", reference="nope")
+
+
+def test_conditions_keep_the_given_order_in_tables_figures_and_csv(tmp_path: Path) -> None:
+    results = study()
+    assert sorted(results) == ["baseline", "shared"]
+    default = build_kpis(results, "corrective")
+    assert default["order"] == ["baseline", "shared"]
+    given = build_kpis(results, "corrective", order=("shared", "baseline"))
+    assert given["order"] == ["shared", "baseline"] and given["reference"] == "baseline"
+    text = render_report(given)
+    assert text.index("`shared` (") < text.index("`baseline` (")
+    write_events_csv(results, tmp_path / "e.csv", order=("shared", "baseline"))
+    conds = [line.split(",")[0] for line in (tmp_path / "e.csv").read_text().splitlines()[1:]]
+    assert conds == sorted(conds, key=lambda c: c != "shared") and conds[0] == "shared"
+    with pytest.raises(ValueError, match="each condition"):
+        build_kpis(results, "corrective", order=("shared",))
