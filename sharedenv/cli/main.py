@@ -2,16 +2,27 @@
 
 Each subcommand module exposes ``add_parser(subparsers)`` which registers its parser and sets
 ``func`` (called with the parsed namespace, returning an exit code). Errors in arguments give argparse's
-message and exit code 2.
+message and exit code 2. Every parser is a :class:`Parser` (argparse gives sub-parsers the class of their
+parent), so every subcommand's ``--help`` shows each option's default (:class:`HelpFormatter`) and plain-text
+descriptions (reStructuredText backticks removed), without code in the subcommand modules.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import importlib.util
+import re
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
+
+DESCRIPTION = ("sharedenv: in-silico studies of haptic shared steering control (Marcano et al., \"Validation of "
+               "critical maneuvers based on shared control\"): corrective and evasive maneuvers with an NMPC, "
+               "arbitration and driver models.")
+EPILOG = ("'sharedenv COMMAND --help' lists a command's options with their defaults. Results go under runs/ in the "
+          "current folder unless --out says otherwise.")
 
 # subcommand name -> (module that implements it, one-line help). Only the chosen subcommand's module is imported,
 # so `sharedenv --help` stays fast.
@@ -42,6 +53,53 @@ def int_at_least(minimum: int) -> Callable[[str], int]:
     return parse
 
 
+_BACKTICKS = re.compile(r"`{1,2}([^`]+?)`{1,2}")
+
+
+def plain_text(text: str) -> str:
+    """``text`` without reStructuredText inline-literal backticks (docstrings reused as --help text)."""
+    return _BACKTICKS.sub(r"\1", text)
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, plus "(default: X)" after the help of every option whose help does not already
+    state its default. Left out: positionals, flags (a store_true's default is off) and None / empty
+    defaults (nothing to state)."""
+
+    @staticmethod
+    def _default_text(action: argparse.Action) -> str:
+        d = action.default
+        if not action.option_strings or d is None or d is False or d is argparse.SUPPRESS or d == [] or d == ():
+            return ""
+        if isinstance(d, (tuple, list)):
+            return "(default: " + ",".join(str(v) for v in d).replace("%", "%%") + ")"
+        return "(default: %(default)s)"
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        extra = self._default_text(action)
+        if not extra or "default" in text.lower():
+            return text
+        return f"{text} {extra}" if text else extra
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if not action.help and self._default_text(action):     # argparse prints no help line without a help text
+            action = copy.copy(action)
+            action.help = self._default_text(action)
+        return super()._format_action(action)
+
+
+class Parser(argparse.ArgumentParser):
+    """The sharedenv parser: :class:`HelpFormatter`, descriptions and epilogs as plain text."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        for key in ("description", "epilog"):
+            if kwargs.get(key):
+                kwargs[key] = plain_text(kwargs[key])
+        super().__init__(*args, **kwargs)
+
+
 def _available(module_name: str) -> bool:
     try:
         return importlib.util.find_spec(module_name) is not None
@@ -51,8 +109,8 @@ def _available(module_name: str) -> bool:
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; the full sub-parser is built only for ``command`` (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="sharedenv", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = Parser(prog="sharedenv", description=DESCRIPTION, epilog=EPILOG)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         if not _available(module_name):

@@ -75,21 +75,30 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sharedenv play corrective|evasive``."""
     p = subparsers.add_parser("play", help="drive a scenario yourself in real time (keyboard, gamepad)",
                               description="Drive a scenario in real time with the automation in the loop.")
-    p.add_argument("use_case", choices=USE_CASES)
-    p.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
-    p.add_argument("--arbitration", default=None, help="manual | baseline | fixed:4.0 | fuzzy | rules")
+    p.add_argument("use_case", choices=USE_CASES, help="the env: corrective (overtaking in fog) or evasive "
+                   "(a motorcycle invades the lane)")
+    p.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard",
+                   help="input device: keyboard (arrow keys) or joystick (gamepad, steering wheel)")
+    p.add_argument("--arbitration", default=None, metavar="NAME",
+                   help="manual | baseline | fixed:4.0 | fuzzy | rules (default: the env's, fuzzy / rules)")
     p.add_argument("--action-mode", choices=ACTION_MODES, default="angle",
                    help="angle | torque, or angle+pedal | torque+pedal (UP/W accelerate, DOWN/S brake; joystick: "
                         "--pedal-axis)")
-    p.add_argument("--scenario", default=None, help="scenario name or TOML path")
-    p.add_argument("--seed", type=int_at_least(0), default=0)
-    p.add_argument("--out", default=None, help="session log file (.npz); the episode log goes next to it")
-    p.add_argument("--max-steps", type=int_at_least(1), default=None)
-    p.add_argument("--axis", type=int, default=0, help="joystick axis")
-    p.add_argument("--pedal-axis", type=int, default=None, help="joystick axis of the pedal in the +pedal modes "
-                   "(up = accelerator; default: none, the ACC drives)")
-    p.add_argument("--deadzone", type=float, default=0.05)
-    p.add_argument("--gain", type=float, default=1.0)
-    p.add_argument("--invert", action="store_true")
+    p.add_argument("--scenario", default=None, metavar="NAME|PATH",
+                   help="scenario name or TOML path (default: the use case's)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, metavar="S",
+                   help="episode seed (traffic and event timing)")
+    p.add_argument("--out", default=None, metavar="NPZ",
+                   help="session log file (.npz); the episode log goes next to it (default: none saved)")
+    p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N",
+                   help="stop after N steps of 50 ms (default: the scenario's end)")
+    p.add_argument("--axis", type=int, default=0, metavar="K", help="joystick axis that steers")
+    p.add_argument("--pedal-axis", type=int, default=None, metavar="K",
+                   help="joystick axis of the pedal in the +pedal modes (up = accelerator; default: none, the ACC "
+                        "drives)")
+    p.add_argument("--deadzone", type=float, default=0.05, metavar="D",
+                   help="joystick dead zone: |axis| below D reads as 0 [-]")
+    p.add_argument("--gain", type=float, default=1.0, metavar="G", help="joystick steering gain [-]")
+    p.add_argument("--invert", action="store_true", help="invert the joystick's steering axis")
     p.set_defaults(func=_play)
     return p

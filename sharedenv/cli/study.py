@@ -15,13 +15,15 @@ from sharedenv.kpi import USE_CASES
 from sharedenv.study.jobs import DEFAULT_EPISODES, StudyConfig, StudyConfigError, make_jobs
 from sharedenv.study.report import MIN_EVENTS
 from sharedenv.study.run import kpi_table, run_study
+from sharedenv.validation import ConfigError
+from sharedenv.world.scenario import ScenarioConfig, load_scenario
 
 __all__ = ["add_parser"]
 
 
 _FLAGS = {"use_case": "use_case", "drivers": "--population", "n_drivers": "--drivers",
           "n_events": "--events", "conditions": "--conditions", "seed": "--seed", "workers": "--workers",
-          "scenario": "--scenario/--set", "overrides": "--set", "action_mode": "--action-mode",
+          "scenario": "--scenario", "overrides": "--set", "action_mode": "--action-mode",
           "out": "--out", "kpi": "--kpi", "repeated_exposure": "--no-repeated-exposure"}
 
 
@@ -59,25 +61,44 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     return out
 
 
+def scenario_arguments(parser: argparse.ArgumentParser, use_case: str, scenario: str | None,
+                       items: Iterable[str]) -> tuple[dict[str, Any], ScenarioConfig]:
+    """The ``--set`` overrides and the scenario of ``--scenario`` with them applied; a bad value exits 2 naming
+    the flag at fault (the scenario file for ``--scenario``, the key for ``--set``)."""
+    try:
+        base = load_scenario(scenario or use_case)
+        if base.use_case != use_case:
+            raise ConfigError(f"{base.name!r} is a {base.use_case!r} scenario; the use case here is {use_case!r}")
+    except ConfigError as exc:
+        parser.error(f"argument --scenario: {exc}")
+    try:
+        overrides = parse_overrides(items)
+        merged = load_scenario(base, overrides=overrides) if overrides else base   # errors name the key, no file
+        if merged.use_case != use_case:
+            raise ConfigError(f"use_case = {merged.use_case!r}; the use case here is {use_case!r}")
+    except (ConfigError, ValueError) as exc:
+        parser.error(f"argument --set: {exc}")
+    return overrides, load_scenario(scenario or use_case, overrides=overrides or None)
+
+
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments shared by ``study`` and ``trace``: use case, population, scenario, overrides, action mode."""
-    p.add_argument("use_case", choices=USE_CASES)
+    p.add_argument("use_case", choices=USE_CASES, help="corrective (overtaking in fog) or evasive (a motorcycle "
+                   "invades the lane)")
     p.add_argument("--population", default="default", metavar="NAME|PATH",
                    help="driver population: shipped name or TOML path (default: default)")
     p.add_argument("--scenario", default=None, metavar="NAME|PATH", help="scenario (default: the use case's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="scenario override, TOML value, dotted key (repeatable), e.g. --set duration=20.0")
-    p.add_argument("--action-mode", choices=ACTION_MODES, default="angle+pedal")
+    p.add_argument("--action-mode", choices=ACTION_MODES, default="angle+pedal",
+                   help="the drivers' input: steering angle or torque, +pedal: they also brake / accelerate")
 
 
 def _study_cli(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.parser
     if args.address is not None and args.backend != "ray":
         parser.error("argument --address: needs --backend ray")
-    try:
-        overrides = parse_overrides(args.overrides)
-    except ValueError as exc:
-        parser.error(f"argument --set: {exc}")
+    overrides, _ = scenario_arguments(parser, args.use_case, args.scenario, args.overrides)
     try:
         kpi = parse_overrides(args.kpi)
     except ValueError as exc:

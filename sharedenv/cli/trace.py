@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sharedenv.cli.study import add_common_arguments, nonnegative_int, parse_overrides
+from sharedenv.cli.study import add_common_arguments, nonnegative_int, scenario_arguments
 from sharedenv.drivers import load_population
 from sharedenv.kpi import episode_kpis
 from sharedenv.study.jobs import arbitration_for
@@ -27,15 +27,7 @@ def _trace_cli(args: argparse.Namespace) -> int:
         driver = pick_driver(population, args.driver)
     except ValueError as exc:
         parser.error(f"argument --driver: {exc}")
-    try:
-        from sharedenv.world.scenario import load_scenario
-
-        overrides = parse_overrides(args.overrides) or None
-        scenario = load_scenario(args.scenario or args.use_case, overrides=overrides)
-        if scenario.use_case != args.use_case:
-            raise ConfigError(f"{scenario.name!r} is a {scenario.use_case!r} scenario")
-    except (ConfigError, ValueError) as exc:
-        parser.error(f"argument --scenario/--set: {exc}")
+    _, scenario = scenario_arguments(parser, args.use_case, args.scenario, args.overrides)
     try:
         from sharedenv.control.arbitration import make_arbitration
 

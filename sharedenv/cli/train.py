@@ -24,15 +24,22 @@ def add_parser(subparsers: Any) -> None:
                     "the env's reward, observation delayed by the reaction time). Hyperparameters come from "
                     "agents/training/<use_case>-<algo>.toml (or --config); options override them.")
     p.add_argument("use_case", choices=USE_CASES, help="the env: corrective (Corrective-v1) or evasive (Evasive-v1)")
-    p.add_argument("--algo", choices=ALGOS, default=None, help="algorithm (default ppo, or the --config file's)")
-    p.add_argument("--config", type=Path, default=None, help="hyperparameter TOML (default: the shipped one)")
-    p.add_argument("--timesteps", type=int, default=None, help="total env steps")
-    p.add_argument("--seed", type=int, default=None, help="seed (torch, numpy, envs)")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (> 1: SubprocVecEnv)")
-    p.add_argument("--arbitration", default=None, help="arbitration variant during training (default manual)")
-    p.add_argument("--reaction-time", type=float, default=None, help="observation delay [s]")
-    p.add_argument("--eval-every", type=int, default=None, help="evaluate every N env steps (0 = never)")
-    p.add_argument("--out", type=Path, default=None, help="output zip (default <use_case>-<algo>.zip)")
+    p.add_argument("--algo", choices=ALGOS, default=None, help="algorithm (default: ppo, or the --config file's)")
+    p.add_argument("--config", type=Path, default=None, metavar="TOML",
+                   help="hyperparameter TOML (default: the shipped one)")
+    p.add_argument("--timesteps", type=int, default=None, metavar="N", help="total env steps (default: the config's)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="seed (torch, numpy, envs; default: the config's)")
+    p.add_argument("--n-envs", type=int, default=None, metavar="K",
+                   help="parallel envs (> 1: SubprocVecEnv; default: the config's)")
+    p.add_argument("--arbitration", default=None, metavar="NAME",
+                   help="arbitration variant during training (default: the config's, manual)")
+    p.add_argument("--reaction-time", type=float, default=None, metavar="S",
+                   help="observation delay [s] (default: the config's)")
+    p.add_argument("--eval-every", type=int, default=None, metavar="N",
+                   help="evaluate every N env steps (0 = never; default: the config's)")
+    p.add_argument("--out", type=Path, default=None, metavar="ZIP",
+                   help="output zip (default: <use_case>-<algo>.zip in the current folder)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
 
@@ -58,8 +65,10 @@ def _run(args: argparse.Namespace) -> int:
     result = train(config, out, progress=not args.no_progress, verbose=True, command=command)
     assert result.path is not None
     final = result.evaluations[-1] if result.evaluations else None
-    print(f"saved {result.path} ({result.path.stat().st_size / 1024:.0f} kB) after {config.timesteps} steps in "
-          f"{result.seconds:.1f} s ({config.timesteps / max(result.seconds, 1e-9):.0f} steps/s)")
+    done = int(result.model.num_timesteps)
+    extra = f" ({config.timesteps} requested; the last rollout completed)" if done != config.timesteps else ""
+    print(f"saved {result.path} ({result.path.stat().st_size / 1024:.0f} kB) after {done} env steps{extra} in "
+          f"{result.seconds:.1f} s ({done / max(result.seconds, 1e-9):.0f} steps/s)")
     if final is not None:
         print("final evaluation: " + json.dumps({k: (round(v, 4) if isinstance(v, float) and math.isfinite(v)
                                                       else v) for k, v in final.items()}))

@@ -62,7 +62,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--drivers", type=int_at_least(0), default=0, help="only the first N drivers (0: all)")
     p.add_argument("--seed", type=int_at_least(0), default=2024, help="seed of the episode seeds")
     p.add_argument("--action-mode", default="angle+pedal", choices=("angle", "torque", "angle+pedal",
-                                                                    "torque+pedal"))
+                                                                    "torque+pedal"),
+                   help="the drivers' input: steering angle or torque, +pedal: they also brake / accelerate")
     p.add_argument("--out", default="runs/driver-validation", help="output folder")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -314,7 +314,8 @@ def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     class TqdmCallback(BaseCallback):
-        """A tqdm progress bar over env steps (SB3's own bar needs ``rich``)."""
+        """A tqdm progress bar over env steps (SB3's own bar needs ``rich``) that ends at ``total``: PPO finishes
+        its last rollout (n_steps × n_envs) beyond it, those steps are not counted."""
 
         def _on_training_start(self) -> None:
             from tqdm.auto import tqdm
@@ -323,7 +324,7 @@ def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
                             dynamic_ncols=True, file=sys.stderr)
 
         def _on_step(self) -> bool:
-            self.bar.update(self.training_env.num_envs)
+            self.bar.update(min(self.training_env.num_envs, total - self.bar.n))
             return True
 
         def _on_training_end(self) -> None:

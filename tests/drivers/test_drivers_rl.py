@@ -176,6 +176,18 @@ def test_cli_trains_saves_and_loads(tmp_path: Path) -> None:
     assert action.shape == (1, 1) and action.dtype == np.float32 and state is None
 
 
+def test_cli_progress_bar_ends_at_the_requested_steps(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sharedenv.cli.main import main
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text('use_case = "corrective"\nalgo = "ppo"\ntimesteps = 100\neval_every = 0\n'
+                   'scenario_overrides = { duration = 3.0 }\n[ppo]\nn_steps = 64\nbatch_size = 32\nn_epochs = 1\n')
+    assert main(["train", "corrective", "--config", str(cfg), "--out", str(tmp_path / "t.zip")]) == 0
+    out, err = capsys.readouterr()
+    assert "100/100" in err and "128/" not in err and "/128" not in err     # PPO's two 64-step rollouts: 128
+    assert "after 128 env steps (100 requested; the last rollout completed)" in out
+
+
 @pytest.mark.slow
 def test_short_training_improves_mean_return_over_untrained() -> None:
     cfg = load_config(use_case="corrective", algo="ppo", overrides={
