@@ -59,7 +59,7 @@ def test_trace_reproduces_the_study_episode(tmp_path):
     (["--driver", "D1", "--seed", "1", "--arbitration", "nonsense"], "--arbitration"),
     (["--driver", "D1", "--seed", "1", "--exposure", "-1"], "--exposure"),
     (["--driver", "D1", "--seed", "1", "--population", "no_such_population"], "--population"),
-    (["--driver", "D1", "--seed", "1", "--set", "duration=-2"], "--scenario/--set"),
+    (["--driver", "D1", "--seed", "1", "--set", "duration=-2"], "--set"),
     (["--seed", "1"], "--driver"),
 ])
 def test_trace_cli_bad_arguments_exit_2(argv, flag, capsys, tmp_path):
