@@ -10,8 +10,8 @@ in kpis.json and report.md, never dropped silently.
 
 kpis.json (:func:`build_kpis`, :func:`kpis_json`) — ``{"kpi_version", "use_case", "reference", "order" (the
 conditions' display order), "kpi_config" (the thresholds used), "min_events", "conditions": {name: {...}},
-"events": {"ids_only_in": ...}, "tests": {"<name>_vs_<reference>": {...}}}``, keys sorted, floats rounded to ``digits`` (6) decimals,
-non-finite -> null. Per condition:
+"events": {"ids_only_in": ...}, "tests": {"<name>_vs_<reference>": {...}}}``, keys sorted, floats rounded to
+``digits`` (6) decimals, non-finite -> null. Per condition:
 
 * ``counts``: ``overlapping`` (the paper's Tables 3-4: every flag on its own) and ``exclusive`` (priority
   crash > near miss > off-road > safe), see :func:`sharedenv.kpi.count_events`; ``rates``: each count as a
