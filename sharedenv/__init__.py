@@ -1,7 +1,11 @@
 """sharedenv: Gymnasium environments for haptic shared steering control (corrective and evasive maneuvers).
 
 Importing the package registers ``sharedenv/Corrective-v1`` and ``sharedenv/Evasive-v1`` with Gymnasium
-(entry-point strings: nothing heavy is imported until an env is made).
+(entry-point strings: nothing heavy is imported until an env is made). Without an explicit import,
+``gymnasium.make("sharedenv:sharedenv/Corrective-v1")`` imports it (Gymnasium >= 1.0 has no plugin entry
+points). Each id declares ``max_episode_steps`` = the default scenario's duration / control period (800 and
+400 steps of 50 ms), the step at which the env truncates itself, so ``TimeLimit`` ends the episode on the
+same step.
 """
 
 from __future__ import annotations
@@ -10,6 +14,18 @@ from sharedenv.config import VehicleParams
 
 __version__ = "0.1.0"
 __all__ = ["VehicleParams", "__version__"]
+
+
+def declared_episode_steps(use_case: str) -> int:
+    """Env steps of the use case's default scenario: ceil(duration / control_dt) (its truncation step)."""
+    import math
+    import tomllib
+    from importlib import resources
+
+    from sharedenv.config import RateParams
+
+    text = (resources.files("sharedenv") / "_data" / "scenarios" / f"{use_case}.toml").read_text(encoding="utf-8")
+    return math.ceil(tomllib.loads(text)["duration"] / RateParams().control_dt - 1e-9)
 
 
 def _register() -> None:
@@ -22,7 +38,8 @@ def _register() -> None:
     for use_case, env_id in ENV_IDS.items():
         entry = f"sharedenv.envs.shared_control:{use_case.capitalize()}Env"
         if env_id not in registry:
-            register(id=env_id, entry_point=entry, disable_env_checker=False)
+            register(id=env_id, entry_point=entry, disable_env_checker=False,
+                     max_episode_steps=declared_episode_steps(use_case))
 
 
 _register()
