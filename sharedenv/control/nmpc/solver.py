@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import time
+import warnings
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from sharedenv.config import CORRECTIVE_NMPC, NmpcConfig, SteeringParams, VehicleParams
-from sharedenv.control.nmpc.codegen import _CKernel, _compiled_library
+from sharedenv.control.nmpc.codegen import _CKernel, _compiled_library, cache_dir
 from sharedenv.control.nmpc.daqp import _DaqpC
 from sharedenv.control.nmpc.model import (
     _STEERING,
@@ -108,6 +110,13 @@ class SharedSteeringNMPC:
                 if lib is None and backend == "compiled":
                     raise ValueError("SharedSteeringNMPC: backend='compiled' but the QP code cannot be built "
                                      "(no gcc?) and is not cached; use backend='casadi'")
+                if lib is None:
+                    why = ("no gcc on PATH" if shutil.which("gcc") is None
+                           else "the gcc build failed or the cache is read-only")
+                    warnings.warn(f"sharedenv: the compiled NMPC cannot be built ({why}) and is not cached in "
+                                  f"{cache_dir()}: using the CasADi backend, about 10x slower per env step. "
+                                  "Install a C compiler (gcc) for the fast path, or pass nmpc_backend='casadi' "
+                                  "to choose the slow one explicitly.", RuntimeWarning, stacklevel=2)
             if lib is not None:
                 self.backend = "compiled"
                 self._cfun = _CKernel(lib, L)
