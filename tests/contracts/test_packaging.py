@@ -58,3 +58,50 @@ def test_wheel_contains_data_and_no_top_level_data_packages(tmp_path: Path) -> N
             pytest.skip(f"{name}/ holds no files yet")
         missing = [f for f in files if f"sharedenv/_data/{name}/{f}" not in names]
         assert not missing, f"{name}/ files missing from the wheel: {missing}"
+
+
+_OWN = ("sharedenv", "_editable_impl_sharedenv", "__editable__")
+
+
+@pytest.mark.slow
+def test_wheel_installs_with_the_rl_extra_in_a_fresh_venv(tmp_path: Path) -> None:
+    """``pip install sharedenv[rl]`` from the built wheel into a new venv, offline: the dependencies are this
+    environment's installed packages (seen through a path file, this checkout's own sharedenv left out), so
+    pip resolves the extra and the torch pin of constraints.txt without downloading anything."""
+    dist = tmp_path / "dist"
+    out = subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist),
+                          str(ROOT)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    site_packages = next(Path(p) for p in sys.path if p.endswith("site-packages") and Path(p).is_dir())
+    deps = tmp_path / "deps"
+    deps.mkdir()
+    for entry in site_packages.iterdir():
+        if not entry.name.startswith(_OWN):
+            (deps / entry.name).symlink_to(entry)
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    py = venv / "bin" / "python"
+    purelib = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+    Path(purelib, "_deps.pth").write_text(f"import site; site.addsitedir({str(deps)!r})\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["NUMBA_DISABLE_JIT"] = "1"     # the installed copy would recompile the 1 kHz loop (tested elsewhere)
+    out = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-index", "--find-links",
+                          str(dist), "-c", str(ROOT / "constraints.txt"), "sharedenv[rl]"],
+                         capture_output=True, text=True, timeout=600, env=env)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    check = ("import gymnasium as gym, numpy as np, stable_baselines3, torch, sharedenv\n"
+             "assert sharedenv.__file__.startswith(%r), sharedenv.__file__\n"
+             "assert torch.__version__.split('+')[0] == '2.13.0', torch.__version__\n"
+             "env = gym.make('sharedenv:sharedenv/Evasive-v1', scenario={'duration': 0.5})\n"
+             "env.reset(seed=1)\n"
+             "while True:\n"
+             "    *_, term, trunc, info = env.step(np.zeros(1, np.float32))\n"
+             "    if term or trunc: break\n"
+             "print(info['kpis']['l'])\n") % str(venv)
+    out = subprocess.run([str(py), "-c", check], capture_output=True, text=True, timeout=300, env=env,
+                         cwd=tmp_path)
+    assert out.returncode == 0 and out.stdout.strip() == "10", out.stderr[-3000:]
+    out = subprocess.run([str(venv / "bin" / "sharedenv"), "--help"], capture_output=True, text=True,
+                         timeout=120, env=env, cwd=tmp_path)
+    assert out.returncode == 0 and "study" in out.stdout
