@@ -91,14 +91,14 @@ def test_wheel_installs_with_the_rl_extra_in_a_fresh_venv(tmp_path: Path) -> Non
                          capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     check = ("import gymnasium as gym, numpy as np, stable_baselines3, torch, sharedenv\n"
-             "assert sharedenv.__file__.startswith(%r), sharedenv.__file__\n"
+             f"assert sharedenv.__file__.startswith({str(venv)!r}), sharedenv.__file__\n"
              "assert torch.__version__.split('+')[0] == '2.13.0', torch.__version__\n"
              "env = gym.make('sharedenv:sharedenv/Evasive-v1', scenario={'duration': 0.5})\n"
              "env.reset(seed=1)\n"
              "while True:\n"
              "    *_, term, trunc, info = env.step(np.zeros(1, np.float32))\n"
              "    if term or trunc: break\n"
-             "print(info['kpis']['l'])\n") % str(venv)
+             "print(info['kpis']['l'])\n")
     out = subprocess.run([str(py), "-c", check], capture_output=True, text=True, timeout=300, env=env,
                          cwd=tmp_path)
     assert out.returncode == 0 and out.stdout.strip() == "10", out.stderr[-3000:]
