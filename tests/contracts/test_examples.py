@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 
 from sharedenv.control.arbitration.base import ArbitrationContext
@@ -71,3 +72,16 @@ def test_readme_commands_run_as_written(tmp_path: Path, monkeypatch: pytest.Monk
     assert main(argv[1:]) == 0
     assert (tmp_path / "runs" / "trace_evasive_D1_0.png").is_file()
     assert "trace: runs/trace_evasive_D1_0.png" in capsys.readouterr().out
+
+
+def test_readme_sb3_snippet_runs_as_written() -> None:
+    block = next(b for b in README.split("```python\n")[1:] if "make_vec_env(" in b).split("```")[0]
+    scope: dict = {}
+    exec(compile(block, "README.md", "exec"), scope)      # the README's own code, as printed
+    venv = scope["venv"]
+    venv.reset()
+    _, _, dones, infos = venv.step(np.zeros((2, 1), dtype=np.float32))
+    assert not dones.any() and len(infos) == 2
+    # the Monitor carries info["kpis"] into info["episode"] at an episode end (tests/envs/test_ecosystem.py)
+    assert [m.info_keywords for m in venv.envs] == [("kpis",), ("kpis",)]
+    venv.close()
