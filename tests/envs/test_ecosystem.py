@@ -1,15 +1,12 @@
 """Standard Gymnasium and stable-baselines3 tools over natural episode ends: the env's KPIs survive.
 
 The env writes its KPIs into ``info["kpis"]`` at the last step; ``info["episode"]`` belongs to the wrappers
-(RecordEpisodeStatistics, SB3's Monitor). Short scenarios (``duration`` 1 s = 20 steps of 50 ms) end by the
-env's own truncation, the natural end of every episode that does not crash.
+(RecordEpisodeStatistics, SB3's Monitor; RecordVideo is in ``tests/envs/test_env.py``). Short scenarios
+(``duration`` 1 s = 20 steps of 50 ms) end by the env's own truncation, the natural end of every episode that
+does not crash.
 """
 
 from __future__ import annotations
-
-import os
-
-os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # RecordVideo renders headless
 
 import gymnasium as gym
 import numpy as np
@@ -103,18 +100,6 @@ def test_time_limit_shorter_than_the_scenario_truncates_without_kpis() -> None:
     rewards, info, _, trunc = _run_episode(env, 5)
     assert trunc and len(rewards) == STEPS
     _check_kpis(info["kpis"], STEPS, rewards)
-
-
-def test_record_video_writes_a_video_and_keeps_kpis(tmp_path) -> None:
-    pytest.importorskip("moviepy")
-    env = gym.make(ENV_IDS["evasive"], scenario={"duration": 0.5}, render_mode="rgb_array")
-    env = gym.wrappers.RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda k: k == 0, disable_logger=True)
-    rewards, info, _, trunc = _run_episode(env, 0)
-    env.close()
-    assert trunc
-    _check_kpis(info["kpis"], 10, rewards)
-    videos = list((tmp_path / "videos").glob("*.mp4"))
-    assert len(videos) == 1 and videos[0].stat().st_size > 1000
 
 
 def _sb3_factory(use_case: str):

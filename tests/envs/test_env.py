@@ -260,10 +260,11 @@ def test_record_video_writes_an_mp4(tmp_path) -> None:
                    scenario={"duration": 2.0})
     env = RecordVideo(env, str(tmp_path), episode_trigger=lambda i: True, disable_logger=True)
     env.reset(seed=0)
-    done = False
+    done, info = False, {}
     while not done:
-        _, _, term, trunc, _ = env.step(ZERO)
+        _, _, term, trunc, info = env.step(ZERO)
         done = term or trunc
     env.close()
     videos = list(tmp_path.glob("*.mp4"))
     assert videos and videos[0].stat().st_size > 1000
+    assert info["kpis"]["l"] == 40 and trunc          # the KPIs survive the wrapper at the natural end
