@@ -334,7 +334,8 @@ def test_cache_hit_and_missing_cache(rti, tmp_path, monkeypatch):
     monkeypatch.setattr("shutil.which", lambda name: None)          # an empty cache and no compiler
     with pytest.raises(ValueError):
         SharedSteeringNMPC(rti.config, backend="compiled")
-    assert SharedSteeringNMPC(rti.config, backend="auto").backend == "casadi"
+    with pytest.warns(RuntimeWarning, match="no gcc on PATH"):
+        assert SharedSteeringNMPC(rti.config, backend="auto").backend == "casadi"
 
 
 def test_zero_authority_releases_the_wheel(rti):
