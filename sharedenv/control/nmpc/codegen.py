@@ -11,9 +11,10 @@ the recorded self-test answer bit for bit. A build compiles in a private tempora
 self-test answer against the uncompiled CasADi QP build (relative error ≤ 1e-9), and only then writes library
 and manifest atomically (0644; a created cache folder is 0700).
 
-Fallback: a cache folder that cannot be trusted or used (group/world-writable, owned by another user, a file,
-read-only or not creatable while the entry is missing) or a self-test failure gives a ``RuntimeWarning`` naming
-the reason, and the solver uses the ``casadi`` backend (``backend="compiled"`` raises ``ValueError`` instead).
+Fallback: no compiler, a cache folder that cannot be trusted or used (group/world-writable, owned by another
+user, a file, read-only or not creatable while the entry is missing) or a self-test failure gives a
+``RuntimeWarning`` naming the reason, and the solver uses the ``casadi`` backend (``backend="compiled"`` raises
+``ValueError`` instead).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from sharedenv.files import load_json, write_atomic
 __all__ = ["cache_dir", "NO_COMPILER"]
 
 NO_COMPILER = "the QP code is not cached and gcc is not available"
-"""The reason :func:`load_kernel` gives when there is simply no compiler (the one silent fallback)."""
+"""The reason :func:`load_kernel` gives when there is simply no compiler."""
 
 _CFLAGS = ["-O3", "-fPIC", "-shared"]
 _SELFTEST_RTOL = 1e-9

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from sharedenv.config import CORRECTIVE_NMPC, NmpcConfig, SteeringParams, VehicleParams
-from sharedenv.control.nmpc.codegen import NO_COMPILER, load_kernel
+from sharedenv.control.nmpc.codegen import NO_COMPILER, cache_dir, load_kernel
 from sharedenv.control.nmpc.daqp import _DaqpC
 from sharedenv.control.nmpc.model import (
     _STEERING,
@@ -109,9 +109,12 @@ class SharedSteeringNMPC:
             if isinstance(kernel, str):
                 if backend == "compiled":
                     raise ValueError(f"SharedSteeringNMPC: backend='compiled' but {kernel}; use backend='casadi'")
-                if kernel != NO_COMPILER:
-                    warnings.warn(f"sharedenv: {kernel}; using the casadi NMPC backend", RuntimeWarning,
-                                  stacklevel=2)
+                why = (f"cannot be built (no gcc on PATH) and is not cached in {cache_dir()}" if kernel == NO_COMPILER
+                       else f"cannot be used ({kernel})")
+                warnings.warn(f"sharedenv: the compiled NMPC {why}: using the CasADi backend, about 10x slower per "
+                              "env step. Install a C compiler (gcc) or fix the cache for the fast path, or pass "
+                              "nmpc_backend='casadi' to choose the slow one explicitly.", RuntimeWarning,
+                              stacklevel=2)
                 kernel = None
             if kernel is not None:
                 self.backend = "compiled"
