@@ -22,7 +22,8 @@ __all__ = ["add_parser"]
 _FLAGS = {"use_case": "use_case", "drivers": "--population", "n_drivers": "--drivers",
           "n_events": "--events", "conditions": "--conditions", "seed": "--seed", "workers": "--workers",
           "scenario": "--scenario/--set", "overrides": "--set", "action_mode": "--action-mode",
-          "out": "--out", "kpi": "--kpi", "repeated_exposure": "--no-repeated-exposure"}
+          "out": "--out", "kpi": "--kpi", "repeated_exposure": "--no-repeated-exposure",
+          "trusted": "--trust"}
 
 
 positive_int = int_at_least(1)
@@ -63,7 +64,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments shared by ``study`` and ``trace``: use case, population, scenario, overrides, action mode."""
     p.add_argument("use_case", choices=USE_CASES)
     p.add_argument("--population", default="default", metavar="NAME|PATH",
-                   help="driver population: shipped name or TOML path (default: default)")
+                   help="driver population: shipped name or TOML path (default: default); study: scripted, "
+                        "surrogate and recorded drivers in any mixture, or a folder of recorded sessions")
     p.add_argument("--scenario", default=None, metavar="NAME|PATH", help="scenario (default: the use case's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="scenario override, TOML value, dotted key (repeatable), e.g. --set duration=20.0")
@@ -87,7 +89,7 @@ def _study_cli(args: argparse.Namespace) -> int:
                              n_events=args.events, conditions=args.conditions, seed=args.seed,
                              workers=args.workers, out=args.out or f"runs/{args.use_case}",
                              scenario=args.scenario, overrides=overrides, action_mode=args.action_mode,
-                             kpi=kpi, repeated_exposure=not args.no_repeated_exposure)
+                             kpi=kpi, repeated_exposure=not args.no_repeated_exposure, trusted=args.trust)
     except StudyConfigError as exc:
         parser.error(f"argument {_FLAGS.get(exc.field, exc.field)}: {exc.detail}")
     if config.recorded:
@@ -157,6 +159,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="every episode is the driver's first encounter of the critical event (a surprise, "
                         "Green 2000); default: episode k runs with prior exposure k, so from the second on an "
                         "evasion is 'unexpected but common' (StudyConfig.repeated_exposure)")
+    p.add_argument("--trust", action="store_true",
+                   help="let the population's surrogate zips that the safe loader cannot read (foreign SB3 zips) "
+                        "be loaded by SB3, which unpickles them and so can run code from them: only for files "
+                        "whose origin you trust (default: refuse them)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="local process pool (default) or Ray tasks (a local Ray instance with --workers "

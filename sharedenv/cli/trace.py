@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from sharedenv.cli.study import add_common_arguments, nonnegative_int, parse_overrides
-from sharedenv.drivers import load_population
+from sharedenv.drivers.population import scripted_population
 from sharedenv.kpi import episode_kpis
 from sharedenv.study.jobs import arbitration_for
 from sharedenv.study.report import plot_trace
@@ -20,7 +20,7 @@ __all__ = ["add_parser"]
 def _trace_cli(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.parser
     try:
-        population = load_population(args.population)
+        population = scripted_population(args.population)
     except ConfigError as exc:
         parser.error(f"argument --population: {exc}")
     try:

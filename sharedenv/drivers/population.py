@@ -1,4 +1,24 @@
-"""Driver populations: sampling scripted drivers from documented distributions, and storing them as TOML.
+"""Driver populations: one TOML format for every driver kind, and sampling scripted drivers from documented
+distributions.
+
+File format (``agents/populations/*.toml``): ``description``, ``seed`` and one ``[[driver]]`` table per driver,
+in study order. ``kind`` says what drives (default "scripted"):
+
+- ``kind = "scripted"``: every other key is a :class:`~sharedenv.drivers.scripted.DriverParams` field (nested
+  ``[driver.arm]``); missing keys keep their defaults.
+- ``kind = "surrogate"``: ``name`` and ``surrogate``, a shipped surrogate name (``agents/surrogates/NAME.zip``)
+  or a zip path (relative paths start at the TOML's folder). The zip is loaded without unpickling
+  (:mod:`sharedenv.drivers.surrogate`); foreign SB3 zips need ``trusted=True`` from the caller (``--trust``): a
+  file cannot grant itself trust.
+- ``kind = "recorded"``: ``name`` (the participant) and a ``[driver.sessions]`` table that maps each condition
+  name to a list of episode logs (``*.episode.npz``, as ``sharedenv play --out`` writes them) or folders of
+  them: the file says which session belongs to which condition. Recorded drivers are scored, not driven.
+
+Kinds may be mixed. :func:`load_population` returns one spec per driver (:data:`DriverSpec`: a
+:class:`DriverParams`, a :class:`SurrogateSpec` or a :class:`RecordedSpec`); :func:`make_driver` builds the
+driver object of a scripted or surrogate spec.
+
+Scripted distributions
 
 Distributions (one draw per driver, in this order, from ``numpy.random.default_rng(seed)``); the sources are
 in the :class:`~sharedenv.drivers.scripted.DriverParams` field docstrings:
@@ -44,20 +64,22 @@ uses 8 drivers; ``agents/populations/default.toml`` holds ``sample_population(8,
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib.resources
 import sys
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Union
 
 import numpy as np
 
 from sharedenv.config import ArmParams, ConfigError, from_mapping
 from sharedenv.drivers.scripted import DriverParams
 
-__all__ = ["sample_population", "load_population", "population_toml", "population_dir", "DEFAULT_SEED",
-           "POPULATION_FIXED"]
+__all__ = ["sample_population", "load_population", "scripted_population", "population_toml", "population_dir",
+           "DEFAULT_SEED", "POPULATION_FIXED", "KINDS", "SurrogateSpec", "RecordedSpec", "DriverSpec", "make_driver",
+           "spec_kind", "spec_identity"]
 
 DEFAULT_SEED = 2024
 """Seed of the stored default population."""
@@ -74,6 +96,86 @@ POPULATION_FIXED: dict[str, float] = {
 calibrated on a human statistic, the straight-road SDLP: see docs/driver-validation.md)."""
 
 _TOP_KEYS = ("description", "seed", "driver")
+KINDS = ("scripted", "surrogate", "recorded")
+"""The ``kind`` values of a ``[[driver]]`` table."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SurrogateSpec:
+    """An RL surrogate driver of a population (``kind = "surrogate"``)."""
+
+    name: str
+    """The driver's name in the study."""
+    surrogate: str
+    """As written in the file: a shipped name or a zip path."""
+    path: str
+    """The resolved zip [absolute path]."""
+    sha256: str
+    """SHA-256 of the zip (a stored study episode is reused only for the very same file)."""
+    action_mode: str
+    """The action mode the policy was trained in (from its metadata)."""
+    use_case: str = ""
+    """The use case it was trained on (from its metadata; "" unknown)."""
+    trusted: bool = False
+    """Load with SB3's unpickling loader if the safe loader cannot (the caller's decision, never the file's)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordedSpec:
+    """A recorded participant of a population (``kind = "recorded"``): scored, not driven."""
+
+    name: str
+    """The participant's name in the study."""
+    sessions: Mapping[str, tuple[str, ...]]
+    """Condition name -> its episode log files [absolute paths], sorted."""
+
+
+DriverSpec = Union[DriverParams, SurrogateSpec, RecordedSpec]
+"""One entry of a population."""
+
+
+def spec_kind(spec: DriverSpec) -> str:
+    """"scripted", "surrogate" or "recorded"."""
+    return "surrogate" if isinstance(spec, SurrogateSpec) else "recorded" if isinstance(spec, RecordedSpec) else (
+        "scripted")
+
+
+def spec_identity(spec: DriverSpec) -> dict[str, Any]:
+    """What determines a driver's behaviour, independent of where its files are (for stored-episode digests)."""
+    if isinstance(spec, SurrogateSpec):
+        return {"kind": "surrogate", "name": spec.name, "sha256": spec.sha256, "trusted": spec.trusted}
+    if isinstance(spec, RecordedSpec):
+        return {"kind": "recorded", "name": spec.name}
+    return dataclasses.asdict(spec)
+
+
+def make_driver(spec: DriverSpec, action_mode: str | None = None, **scripted: Any) -> Any:
+    """The driver object of a scripted or surrogate spec.
+
+    Args:
+        spec: a population entry.
+        action_mode: the env's action mode (scripted: default "angle"; surrogate: must equal the policy's).
+        scripted: further :class:`~sharedenv.drivers.scripted.ScriptedDriver` arguments (dt, driver_input,
+            overtake, exposure, vehicle).
+
+    Raises:
+        TypeError: a recorded spec (its sessions are scored, not driven). ValueError: a surrogate asked to act
+        in another action mode than it was trained in.
+    """
+    if isinstance(spec, RecordedSpec):
+        raise TypeError(f"driver {spec.name!r} is a recorded participant: its sessions are scored, not driven")
+    if isinstance(spec, SurrogateSpec):
+        if action_mode is not None and action_mode != spec.action_mode:
+            raise ValueError(f"surrogate {spec.name!r} ({spec.surrogate}) acts in action mode "
+                             f"{spec.action_mode!r}, not {action_mode!r}")
+        from sharedenv.drivers.surrogate import SurrogateDriver
+
+        driver = SurrogateDriver.load(spec.path, trusted=spec.trusted)
+        driver.name = spec.name
+        return driver
+    from sharedenv.drivers.scripted import ScriptedDriver
+
+    return ScriptedDriver(spec, action_mode=action_mode or "angle", **scripted)
 
 
 def _lognormal(rng: np.random.Generator, median: float, sigma: float, low: float, high: float) -> float:
@@ -135,23 +237,92 @@ def population_dir() -> Path:
     return Path(str(importlib.resources.files("sharedenv") / "_data" / "agents" / "populations"))
 
 
-def load_population(name_or_path: str | Path) -> list[DriverParams]:
+def _population_path(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    candidate = population_dir() / f"{name_or_path}.toml"
+    if not candidate.is_file():
+        shipped = sorted(p.stem for p in population_dir().glob("*.toml"))
+        raise ConfigError(f"{name_or_path}: no such population file or name; shipped: {shipped}")
+    return candidate
+
+
+def _string(where: str, table: Mapping[str, Any], key: str) -> str:
+    value = table.get(key)
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{where}: {key} = {value!r}; expected a non-empty string")
+    return value
+
+
+def _keys(where: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r} for kind {table.get('kind')!r}; allowed keys: "
+                          f"{list(allowed)}")
+
+
+def _surrogate_spec(where: str, table: Mapping[str, Any], folder: Path, trusted: bool) -> SurrogateSpec:
+    from sharedenv.drivers.surrogate import read_metadata, resolve
+
+    _keys(where, table, ("kind", "name", "surrogate"))
+    name, ref = _string(where, table, "name"), _string(where, table, "surrogate")
+    is_path = "/" in ref or "\\" in ref or ref.endswith(".zip")
+    try:
+        path = resolve(folder / ref if is_path else ref)
+        meta = read_metadata(path)
+    except (FileNotFoundError, ValueError) as exc:
+        if not (trusted and isinstance(exc, ValueError)):
+            raise ConfigError(f"{where}: surrogate = {ref!r}: {exc}") from None
+        meta = {"action_mode": "angle"}
+    return SurrogateSpec(name=name, surrogate=ref, path=str(path.resolve()),
+                         sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
+                         action_mode=str(meta.get("action_mode", "angle")), use_case=str(meta.get("use_case", "")),
+                         trusted=trusted)
+
+
+def _recorded_spec(where: str, table: Mapping[str, Any], folder: Path) -> RecordedSpec:
+    _keys(where, table, ("kind", "name", "sessions"))
+    name = _string(where, table, "name")
+    sessions = table.get("sessions")
+    if not isinstance(sessions, dict) or not sessions:
+        raise ConfigError(f"{where}: sessions = {sessions!r}; expected a table condition = [episode logs or "
+                          "folders]")
+    out: dict[str, tuple[str, ...]] = {}
+    for cond, entries in sessions.items():
+        entries = [entries] if isinstance(entries, str) else entries
+        if not isinstance(entries, list) or not entries or not all(isinstance(e, str) and e for e in entries):
+            raise ConfigError(f"{where}: sessions.{cond} = {entries!r}; expected a list of paths")
+        files: list[Path] = []
+        for entry in entries:
+            path = folder / entry
+            found = sorted(path.glob("*.episode.npz")) if path.is_dir() else [path] if path.is_file() else []
+            if not found:
+                raise ConfigError(f"{where}: sessions.{cond}: {entry!r}: no episode log (*.episode.npz) there")
+            files.extend(found)
+        out[str(cond)] = tuple(str(f.resolve()) for f in files)
+    return RecordedSpec(name=name, sessions=out)
+
+
+def load_population(name_or_path: str | Path, *, trusted: bool = False) -> list[DriverSpec]:
     """Load a population by name (``"default"`` -> agents/populations/default.toml) or by path.
 
+    Args:
+        name_or_path: a shipped population name or a TOML path (module docstring: the format).
+        trusted: let its surrogate entries fall back to SB3's unpickling loader (foreign SB3 zips).
+
+    Returns:
+        One spec per ``[[driver]]`` table, in file order (a scripted-only population: a list of
+        :class:`DriverParams`).
+
     Raises:
-        ConfigError: file not found, invalid TOML, an unknown key, a wrong type or an out-of-range value; the
-            message names the file, the driver and the key.
+        ConfigError: file not found, invalid TOML, an unknown key, a wrong type or an out-of-range value, a
+            missing surrogate or session file; the message names the file, the driver and the key.
     """
-    path = Path(name_or_path)
-    if not path.is_file():
-        candidate = population_dir() / f"{name_or_path}.toml"
-        if not candidate.is_file():
-            shipped = sorted(p.stem for p in population_dir().glob("*.toml"))
-            raise ConfigError(f"{name_or_path}: no such population file or name; shipped: {shipped}")
-        path = candidate
+    path = _population_path(name_or_path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
     unknown = sorted(set(data) - set(_TOP_KEYS))
     if unknown:
@@ -159,16 +330,35 @@ def load_population(name_or_path: str | Path) -> list[DriverParams]:
     drivers = data.get("driver")
     if not isinstance(drivers, list) or not drivers:
         raise ConfigError(f"{path}: expected at least one [[driver]] table")
-    out = []
+    out: list[DriverSpec] = []
     for i, table in enumerate(drivers):
         where = f"{path}: driver[{i}]"
         if not isinstance(table, dict):
             raise ConfigError(f"{where}: expected a table")
-        out.append(from_mapping(DriverParams, table, where=where))
+        kind = table.get("kind", "scripted")
+        if kind not in KINDS:
+            raise ConfigError(f"{where}: kind = {kind!r}; allowed one of {list(KINDS)}")
+        if kind == "surrogate":
+            out.append(_surrogate_spec(where, table, path.parent, trusted))
+        elif kind == "recorded":
+            out.append(_recorded_spec(where, table, path.parent))
+        else:
+            out.append(from_mapping(DriverParams, {k: v for k, v in table.items() if k != "kind"}, where=where))
     names = [d.name for d in out]
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: driver names must be unique, got {names}")
     return out
+
+
+def scripted_population(name_or_path: str | Path) -> list[DriverParams]:
+    """:func:`load_population` for callers that need scripted drivers only (ConfigError naming the first
+    other kind)."""
+    specs = load_population(name_or_path)
+    other = next((s for s in specs if not isinstance(s, DriverParams)), None)
+    if other is not None:
+        raise ConfigError(f"{name_or_path}: driver {other.name!r} is of kind {spec_kind(other)!r}; only scripted "
+                          "drivers are allowed here")
+    return [s for s in specs if isinstance(s, DriverParams)]
 
 
 def _toml_value(v: Any) -> str:

@@ -42,6 +42,7 @@ from sharedenv.config import (
     from_mapping,
     load_toml,
 )
+from sharedenv.drivers.imitation import ImitationParams, pretrain
 from sharedenv.drivers.wrappers import OBS_SCALE, ReactionDelay, ScaledObservation
 from sharedenv.envs.shared_control import RewardConfig
 from sharedenv.validation import check_fields, one_of, positive, ranged
@@ -150,8 +151,9 @@ class TrainConfig:
     longitudinal pedal (a 2-D action)."""
     reaction_time: float = ranged(0.2, 0.0, 3.0)
     """Perception delay of the observation [s] (rounded to 50 ms steps)."""
-    timesteps: int = ranged(100_000, 1, 100_000_000)
-    """Total env steps of training (summed over the parallel envs) [steps]."""
+    timesteps: int = ranged(100_000, 0, 100_000_000)
+    """Total env steps of RL training (summed over the parallel envs; after the imitation pre-training when
+    ``imitation.population`` is set, 0 = imitation only) [steps]."""
     seed: int = ranged(0, 0, 2**31 - 1)
     """Seed of torch, numpy, the action noise and the training envs (env i gets seed + i)."""
     n_envs: int = ranged(1, 1, 256)
@@ -166,9 +168,15 @@ class TrainConfig:
     """Used when algo = "ppo"."""
     sac: SacParams = dataclasses.field(default_factory=SacParams)
     """Used when algo = "sac"."""
+    imitation: ImitationParams = dataclasses.field(default_factory=ImitationParams)
+    """Imitation pre-training from a scripted population (:mod:`sharedenv.drivers.imitation`; off when its
+    ``population`` is "")."""
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.timesteps == 0 and not self.imitation.population:
+            raise ConfigError("TrainConfig.timesteps = 0: nothing to train; set timesteps ≥ 1 or "
+                              "imitation.population")
         if not isinstance(self.arbitration, str) or not self.arbitration:
             raise ConfigError(f"TrainConfig.arbitration = {self.arbitration!r}: expected a variant name")
         self.reward_config()      # validate the reward and the scenario early (ConfigError naming the key)
@@ -195,6 +203,8 @@ class TrainResult:
     evaluations: list[dict[str, Any]]
     """One entry per periodic evaluation (timesteps, mean return, rates); see :func:`evaluate`."""
     path: Path | None = None
+    imitation: dict[str, Any] | None = None
+    """The imitation pre-training summary (:func:`sharedenv.drivers.imitation.pretrain`), None without it."""
 
 
 # ------------------------------------------------------------------------------------------------ config
@@ -220,12 +230,16 @@ def load_config(path: str | Path | None = None, *, use_case: str = "corrective",
 
 
 # ------------------------------------------------------------------------------------------------ envs
+def make_raw_env(config: TrainConfig, scenario: ScenarioConfig | None = None) -> gym.Env[np.ndarray, np.ndarray]:
+    """The sharedenv env of a training run (no wrappers: what the scripted demonstrators drive)."""
+    return gym.make(ENV_IDS[config.use_case], arbitration=config.arbitration, action_mode=config.action_mode,
+                    scenario=scenario if scenario is not None else config.scenario_config(),
+                    reward=config.reward_config())
+
+
 def make_env(config: TrainConfig, scenario: ScenarioConfig | None = None) -> gym.Env[np.ndarray, np.ndarray]:
     """The surrogate's training env: the sharedenv env, the reaction delay, then the fixed scaling."""
-    env = gym.make(ENV_IDS[config.use_case], arbitration=config.arbitration, action_mode=config.action_mode,
-                   scenario=scenario if scenario is not None else config.scenario_config(),
-                   reward=config.reward_config())
-    return ScaledObservation(ReactionDelay(env, config.reaction_time))
+    return ScaledObservation(ReactionDelay(make_raw_env(config, scenario), config.reaction_time))
 
 
 def _env_factory(config: TrainConfig, scenario: ScenarioConfig) -> Callable[[], gym.Env[np.ndarray, np.ndarray]]:
@@ -379,25 +393,57 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
     venv = make_vec_env(_env_factory(config, scenario), n_envs=config.n_envs, seed=config.seed,
                         vec_env_cls=vec_cls)
     evaluations: list[dict[str, Any]] = []
+    imitation = None
     try:
         model = build_model(config, venv)
         t0 = time.perf_counter()
-        model.learn(total_timesteps=config.timesteps,
-                    callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
+        if config.imitation.population:
+            imitation = _pretrain(model, config, scenario)
+        if config.timesteps > 0:
+            model.learn(total_timesteps=config.timesteps,
+                        callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
+        elif config.eval_every > 0:
+            evaluations.append({"timesteps": 0, **evaluate(model, config)})
         seconds = time.perf_counter() - t0
     finally:
         venv.close()
-    result = TrainResult(model=model, config=config, seconds=seconds, evaluations=evaluations)
+    result = TrainResult(model=model, config=config, seconds=seconds, evaluations=evaluations,
+                         imitation=imitation)
     if out is not None:
         result.path = save(result, out, command=command)
     return result
+
+
+def _pretrain(model: Any, config: TrainConfig, scenario: ScenarioConfig) -> dict[str, Any]:
+    """Imitation pre-training of ``model.policy`` on the raw training env (:func:`pretrain`)."""
+    from sharedenv.drivers.population import scripted_population
+
+    params = config.imitation
+    drivers = scripted_population(params.population)
+    drivers = drivers[:params.drivers] if params.drivers else drivers
+    env = make_raw_env(config, scenario)
+    try:
+        return pretrain(model.policy, env, drivers, params, config.reaction_time, config.seed)
+    finally:
+        env.close()
+
+
+def policy_spec(config: TrainConfig) -> dict[str, Any]:
+    """What :class:`sharedenv.drivers.surrogate.SurrogateDriver` needs to rebuild the policy network without
+    unpickling anything: the algorithm's policy class, the layer widths and the initial log std."""
+    if config.algo == "ppo":
+        return {"class": "ActorCriticPolicy", "net_arch": list(config.ppo.net_arch),
+                "log_std_init": config.ppo.log_std_init}
+    return {"class": "SACPolicy", "net_arch": list(config.sac.net_arch)}
 
 
 def metadata(result: TrainResult, command: str | None = None) -> dict[str, Any]:
     """The ``sharedenv.json`` member of a saved surrogate."""
     cfg = result.config
     return {
-        "format": 1, "algo": cfg.algo, "use_case": cfg.use_case, "scenario": cfg.scenario or cfg.use_case,
+        "format": 2, "algo": cfg.algo, "policy": policy_spec(cfg), "imitation": result.imitation,
+        "imitation_config": dataclasses.asdict(cfg.imitation) if cfg.imitation.population else None,
+        "use_case": cfg.use_case, "scenario": cfg.scenario or cfg.use_case,
         "scenario_overrides": cfg.scenario_overrides, "reward": cfg.reward, "arbitration": cfg.arbitration,
         "action_mode": cfg.action_mode, "reaction_time": cfg.reaction_time, "control_dt": 0.05,
         "obs_scale": [float(x) for x in OBS_SCALE], "seed": cfg.seed, "timesteps": cfg.timesteps,
@@ -407,12 +453,27 @@ def metadata(result: TrainResult, command: str | None = None) -> dict[str, Any]:
 
 
 def save(result: TrainResult, out: str | Path, command: str | None = None) -> Path:
-    """Save the model as an SB3 zip and add the ``sharedenv.json`` metadata member."""
+    """Save the surrogate atomically as a zip of two members: ``policy.pth`` (the policy's state dict, plain
+    tensors, ``torch.save``) and ``sharedenv.json`` (:func:`metadata`: everything needed to rebuild the network
+    and the percept). No pickled Python objects and no optimizer state (a shipped file stays tens of kB);
+    :meth:`sharedenv.drivers.surrogate.SurrogateDriver.load` reads it without unpickling."""
+    import io
+
+    import torch
+
+    from sharedenv.files import write_atomic
+
     path = Path(out)
     if path.suffix != ".zip":
         path = path.with_name(path.name + ".zip")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    result.model.save(path)
-    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr(METADATA_NAME, json.dumps(metadata(result, command), indent=2, sort_keys=True))
+    weights = io.BytesIO()
+    torch.save({k: v.detach().cpu().clone() for k, v in result.model.policy.state_dict().items()}, weights)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, data in (("policy.pth", weights.getvalue()),
+                           (METADATA_NAME, json.dumps(metadata(result, command), indent=2, sort_keys=True))):
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))   # fixed: same run, same bytes
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, data)
+    write_atomic(path, buf.getvalue())
     return path

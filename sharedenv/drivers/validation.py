@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.drivers import human_stats as hs
-from sharedenv.drivers.population import load_population
+from sharedenv.drivers.population import scripted_population
 from sharedenv.drivers.scripted import ScriptedDriver, drive_episode
 
 __all__ = ["ValidationConfig", "StatisticRow", "ValidationResult", "SITUATIONS", "run_validation",
@@ -131,7 +131,7 @@ def _runs(values: Sequence[tuple[int, float]]) -> list[float]:
 def run_validation(config: ValidationConfig = ValidationConfig(),
                    progress: Callable[[str], None] | None = None) -> ValidationResult:
     """Drive the population through the validation situations and compute every statistic."""
-    drivers = load_population(config.population)
+    drivers = scripted_population(config.population)
     if config.drivers:
         drivers = drivers[:config.drivers]
     samples: dict[str, list[float]] = {k: [] for k in (

@@ -9,12 +9,14 @@ import functools
 import hashlib
 from pathlib import Path
 
+from sharedenv.drivers.population import spec_identity
 from sharedenv.study.jobs import _FORMAT, Job, _canonical
 from sharedenv.world.scenario import ScenarioConfig
 
 __all__ = ["code_digest", "simulation_sources"]
 
-_SIMULATION_ROOTS = ("sharedenv", "sharedenv.envs.shared_control", "sharedenv.drivers", "sharedenv.drivers.scripted")
+_SIMULATION_ROOTS = ("sharedenv", "sharedenv.envs.shared_control", "sharedenv.drivers", "sharedenv.drivers.scripted",
+                     "sharedenv.drivers.surrogate")
 """The modules that simulate an episode; :func:`code_digest` follows their sharedenv imports."""
 
 
@@ -76,6 +78,6 @@ def _fingerprint(job: Job, use_case: str, scenario: ScenarioConfig, action_mode:
 
     ident = {"format": _FORMAT, "env": ENV_VERSION, "code": code, "use_case": use_case,
              "action_mode": action_mode, "scenario": dataclasses.asdict(scenario),
-             "arbitration": job.arbitration, "driver": dataclasses.asdict(job.driver), "seed": job.seed,
+             "arbitration": job.arbitration, "driver": spec_identity(job.driver), "seed": job.seed,
              "exposure": job.exposure}
     return hashlib.sha256(_canonical(ident).encode()).hexdigest()

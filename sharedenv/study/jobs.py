@@ -25,6 +25,7 @@ import numpy as np
 
 from sharedenv.config import ACTION_MODES
 from sharedenv.drivers import DriverParams, load_population
+from sharedenv.drivers.population import DriverSpec, RecordedSpec, SurrogateSpec
 from sharedenv.episode_log import EpisodeLog
 from sharedenv.kpi import USE_CASES, EpisodeKpis, KpiConfig
 from sharedenv.validation import ConfigError
@@ -89,9 +90,12 @@ class StudyConfig:
     use_case: str = "corrective"
     """"corrective" (Table 3) or "evasive" (Table 4)."""
     drivers: str = "default"
-    """Driver population: a shipped name (agents/populations/NAME.toml) or a TOML path; or a folder of
-    recorded sessions ``<driver>/*.episode.npz`` (scored, not simulated). ("surrogate:<name>" is reserved for
-    RL surrogates, not available yet.)"""
+    """Driver population: a shipped name (agents/populations/NAME.toml) or a TOML path, with scripted,
+    surrogate and recorded drivers in any mixture (:mod:`sharedenv.drivers.population`); or a folder of
+    recorded sessions ``<driver>/*.episode.npz`` (scored, not simulated)."""
+    trusted: bool = False
+    """Let the population's surrogate zips fall back to SB3's unpickling loader (foreign SB3 zips; CLI
+    ``--trust``). Off: a zip the safe loader cannot read is an error."""
     n_drivers: int | None = None
     """Use the first n drivers of the population (None: all) [-]."""
     n_events: int | None = None
@@ -166,10 +170,24 @@ class StudyConfig:
         if sc.use_case != self.use_case:
             raise StudyConfigError("scenario", f"{sc.name!r} is a {sc.use_case!r} scenario; the study is "
                                    f"{self.use_case!r}")
+        if not isinstance(self.trusted, bool):
+            raise StudyConfigError("trusted", f"{self.trusted!r}; allowed True or False")
         available = len(self.recorded_sessions()) if self.recorded else len(self.population())
         if self.n_drivers is not None and self.n_drivers > available:
             raise StudyConfigError("n_drivers", f"{self.n_drivers}; {self.drivers!r} has {available} drivers "
                                    f"(allowed 1..{available})")
+        for spec in self.selected_drivers():
+            if isinstance(spec, SurrogateSpec):
+                if spec.action_mode != self.action_mode:
+                    raise StudyConfigError("action_mode", f"{self.action_mode!r}: surrogate {spec.name!r} "
+                                           f"({spec.surrogate}) acts in {spec.action_mode!r}; run the study in "
+                                           "that action mode")
+                if spec.use_case and spec.use_case != self.use_case:
+                    raise StudyConfigError("drivers", f"surrogate {spec.name!r} ({spec.surrogate}) was trained "
+                                           f"on {spec.use_case!r}, the study is {self.use_case!r}")
+            elif isinstance(spec, RecordedSpec) and not set(spec.sessions) & set(self.conditions):
+                raise StudyConfigError("conditions", f"{list(self.conditions)}: recorded driver {spec.name!r} "
+                                       f"has sessions of {sorted(spec.sessions)} only")
 
     @property
     def recorded(self) -> bool:
@@ -202,18 +220,16 @@ class StudyConfig:
         """The validated scenario with the overrides applied."""
         return load_scenario(self.scenario or self.use_case, overrides=self.overrides or None)
 
-    def population(self) -> list[DriverParams]:
+    def population(self) -> list[DriverSpec]:
         """All drivers of the population (validated)."""
-        if self.drivers.startswith("surrogate:"):
-            raise StudyConfigError("drivers", f"{self.drivers!r}: surrogate drivers are not available yet; "
-                                   "use a scripted population name or TOML path")
         try:
-            return load_population(self.drivers)
+            return load_population(self.drivers, trusted=self.trusted)
         except ConfigError as exc:
             raise StudyConfigError("drivers", str(exc)) from None
 
-    def selected_drivers(self) -> list[DriverParams]:
-        """The simulated drivers of this study (the first ``n_drivers``; none for recorded sessions)."""
+    def selected_drivers(self) -> list[DriverSpec]:
+        """The drivers of this study (the first ``n_drivers`` of the population file; none for a
+        recorded-sessions folder): scripted and surrogate specs are simulated, recorded ones scored."""
         if self.recorded:
             return []
         pop = self.population()
@@ -237,7 +253,7 @@ class Job:
     condition: str
     arbitration: str
     driver_index: int
-    driver: DriverParams
+    driver: DriverParams | SurrogateSpec
     event: int
     seed: int
     exposure: int = 0
@@ -271,10 +287,13 @@ class EpisodeResult:
 
 
 def make_jobs(config: StudyConfig) -> list[Job]:
-    """All jobs of a study, ordered by (driver, event, condition); conditions share the event seeds and the
-    exposures."""
+    """All jobs of a study (its scripted and surrogate drivers), ordered by (driver, event, condition);
+    conditions share the event seeds and the exposures. The driver index is the position in the population
+    file, so adding a recorded participant does not change the other drivers' events."""
     jobs = []
     for i, params in enumerate(config.selected_drivers()):
+        if isinstance(params, RecordedSpec):
+            continue
         for k in range(int(config.n_events or 0)):
             seed = event_seed(config.seed, i, k)
             exposure = k if config.repeated_exposure else 0

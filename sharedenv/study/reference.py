@@ -77,10 +77,10 @@ def run_reference(ref: ReferenceEpisode) -> tuple[Any, str]:
     import gymnasium as gym
 
     import sharedenv  # noqa: F401  (registers the envs)
-    from sharedenv.drivers.population import load_population
+    from sharedenv.drivers.population import scripted_population
     from sharedenv.study.run import run_episode
 
-    drivers = {d.name: d for d in load_population("default")}
+    drivers = {d.name: d for d in scripted_population("default")}
     env = gym.make(ref.env_id, arbitration=ref.arbitration, action_mode=ref.action_mode, scenario=ref.scenario)
     try:
         log = run_episode(env, drivers[ref.driver], ref.seed)

@@ -48,6 +48,7 @@ import numpy as np
 
 from sharedenv.config import ENV_IDS
 from sharedenv.drivers import DriverParams
+from sharedenv.drivers.population import RecordedSpec, SurrogateSpec, make_driver
 from sharedenv.drivers.scripted import drive_episode
 from sharedenv.episode_log import EpisodeLog
 from sharedenv.files import write_atomic
@@ -97,13 +98,41 @@ def run_episode(env: Any, driver: DriverParams, seed: int, exposure: int = 0) ->
     return log
 
 
+_SURROGATES: dict[str, Any] = {}
+"""Surrogate drivers of this process by zip SHA-256 (loading is slow; ``reset`` restarts one completely)."""
+
+
+def run_surrogate_episode(env: Any, spec: SurrogateSpec, seed: int) -> EpisodeLog:
+    """Drive one episode of ``env`` with a surrogate driver (deterministic policy; env arm model default).
+
+    The log records no driver events: the corrective KPIs find its attempts from ``e_y`` onsets, as for a
+    recorded human (:mod:`sharedenv.kpi`)."""
+    driver = _SURROGATES.get(spec.sha256)
+    if driver is None:
+        driver = _SURROGATES[spec.sha256] = make_driver(spec, env.unwrapped.action_mode)
+    obs, _ = env.reset(seed=seed)
+    driver.reset(seed)
+    done = False
+    while not done:
+        action, _ = driver.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+    log: EpisodeLog = env.unwrapped.episode_log
+    log.meta["driver_kind"] = "surrogate"
+    log.meta["surrogate_sha256"] = spec.sha256
+    return log
+
+
 def run_batch(batch: Batch) -> list[EpisodeResult]:
     """Run the jobs of one batch (pure: results depend only on the batch; envs are cached per process)."""
     out = []
     for job in batch.jobs:
         env = _env(batch.use_case, batch.scenario, job.arbitration, batch.action_mode)
         t0 = time.perf_counter()
-        log = run_episode(env, job.driver, job.seed, job.exposure)
+        if isinstance(job.driver, SurrogateSpec):
+            log = run_surrogate_episode(env, job.driver, job.seed)
+        else:
+            log = run_episode(env, job.driver, job.seed, job.exposure)
         wall = time.perf_counter() - t0
         log.meta["condition"] = job.condition
         log.meta["driver"] = job.driver.name
@@ -238,8 +267,20 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
         bar.close()
     records = {c: [EpisodeRecord(j.driver.name, j.seed, kpis_of[j]) for j in jobs if j.condition == c]
                for c in config.conditions}
-    trace_job = _trace_job(config, jobs, kpis_of)
-    trace = EpisodeLog.load(root / f"{trace_job.stem}.npz")
+    recorded = _recorded_records(config)
+    for c, recs in recorded.items():
+        records[c].extend(r for r, _ in recs)
+    empty = [c for c, r in records.items() if not r]
+    if empty:
+        raise StudyConfigError("conditions", f"no episode of condition(s) {empty} in {config.drivers}")
+    trace_job = _trace_job(config, jobs, kpis_of) if jobs else None
+    if trace_job is not None:
+        trace = EpisodeLog.load(root / f"{trace_job.stem}.npz")
+        trace_info: dict[str, Any] = {"condition": trace_job.condition, "driver": trace_job.driver.name,
+                                      "seed": trace_job.seed}
+    else:
+        cond, path = _first_recorded(config, recorded)
+        trace, trace_info = EpisodeLog.load(path), {"condition": cond, "file": str(path)}
     paths = write_report(records, config.use_case, out, trace=trace, config=kpi)
     kpis = json.loads(paths["kpis"].read_text(encoding="utf-8"))
     paths["study"] = out / "study.json"
@@ -252,11 +293,53 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
         "episode_wall_time_s_per_condition": {c: _percentiles([wall[j] for j in jobs if j.condition == c])
                                               for c in config.conditions},
         "nmpc_solve_ms": _percentiles(ms.tolist()),
-        "trace": {"condition": trace_job.condition, "driver": trace_job.driver.name, "seed": trace_job.seed},
+        "trace": trace_info,
     }
     paths["timing"] = out / "timing.json"
     write_atomic(paths["timing"], json.dumps(timing, sort_keys=True, indent=2) + "\n")
     return StudyResult(config, records, kpis, paths, len(todo), resumed, timing)
+
+
+def _recorded_records(config: StudyConfig) -> dict[str, list[tuple[EpisodeRecord, Path]]]:
+    """The scored sessions of the population's recorded drivers, per study condition (in file order).
+
+    A session counts for the condition the population file names; its log must have been recorded in this
+    use case under that condition's arbitration (``meta["arbitration"]``), else StudyConfigError. Sessions of
+    conditions that the study does not run are left out. A log's seed is ``meta["seed"]`` (else its index)."""
+    out: dict[str, list[tuple[EpisodeRecord, Path]]] = {c: [] for c in config.conditions}
+    kpi = config.kpi_config()
+    for spec in config.selected_drivers():
+        if not isinstance(spec, RecordedSpec):
+            continue
+        for cond, files in spec.sessions.items():
+            if cond not in out:
+                continue
+            want = arbitration_for(cond, config.use_case)
+            for i, name in enumerate(files):
+                path = Path(name)
+                try:
+                    log = EpisodeLog.load(path)
+                except Exception as exc:  # noqa: BLE001  (a corrupt file: any loader error)
+                    raise StudyConfigError("drivers", f"{path}: not a readable episode log ({exc})") from None
+                got_uc, got_arb = log.meta.get("use_case", config.use_case), log.meta.get("arbitration", want)
+                if got_uc != config.use_case or got_arb != want:
+                    raise StudyConfigError("drivers", f"{path}: recorded in {got_uc!r} under arbitration "
+                                           f"{got_arb!r}; driver {spec.name!r} lists it for condition {cond!r} "
+                                           f"({config.use_case!r}, {want!r})")
+                seed = log.meta.get("seed")
+                rec = EpisodeRecord(spec.name, int(seed) if seed is not None else i,
+                                    episode_kpis(log, config.use_case, kpi))
+                out[cond].append((rec, path))
+    return out
+
+
+def _first_recorded(config: StudyConfig, recorded: Mapping[str, list[tuple[EpisodeRecord, Path]]]
+                    ) -> tuple[str, Path]:
+    """The trace episode of a study without simulated drivers: the first session of ``shared`` (else of the
+    first condition) with an event."""
+    cond = "shared" if recorded.get("shared") else next(c for c in config.conditions if recorded.get(c))
+    recs = recorded[cond]
+    return cond, next((p for r, p in recs if r.kpis.events), recs[0][1])
 
 
 def _score_recorded(config: StudyConfig) -> StudyResult:

@@ -1,0 +1,249 @@
+"""Imitation pre-training of surrogate drivers: behaviour cloning with DAgger from the scripted population.
+
+A surrogate that starts from random weights rarely discovers the overtake (a long, risky manoeuvre whose bonus
+comes after ≈ 10 s) or the evasion in a short RL run. Pre-training copies them from the scripted drivers
+(:class:`sharedenv.drivers.scripted.ScriptedDriver`, whose parameters come from human data, see
+``docs/driver-validation.md``):
+
+1. **Demonstrations** (round 0): every driver of the population drives ``episodes`` episodes of the training
+   env (same scenario, arbitration and action mode); each step stores the surrogate's percept (the raw
+   observation delayed by the surrogate's reaction time and divided by ``OBS_SCALE``, exactly what
+   :class:`sharedenv.drivers.surrogate.SurrogateDriver` sees) and the scripted driver's action.
+2. **Behaviour cloning**: the policy's mean action (PPO: the Gaussian mean; SAC: tanh of the actor's mean) is
+   fitted to the demonstrated actions by mean-squared error (Adam, minibatches).
+3. **DAgger** (Ross, Gordon & Bagnell 2011, AISTATS): for ``dagger_rounds`` rounds the *surrogate* drives while
+   the scripted driver rides along on the same observations and labels every step with its own action; the
+   labelled states are added to the data set and cloning continues. This teaches the surrogate to recover from
+   the states its own errors lead to (plain cloning drifts off the demonstrated states).
+4. **Value pre-fit** (PPO only): the value head is fitted to the discounted returns of the last round's
+   episodes, so that an RL fine-tune starts with a critic that does not undo the cloned policy.
+
+One modelling choice of the demonstrators, the same in every condition: they get no overtake cue
+(``DriverParams.overtake_delay = 0``; the study's scripted drivers wait for the scenario's cue
+``EpisodeSpec.overtake_time``, which the observation does not carry). A demonstrator therefore starts an
+overtake as soon as the lead is worth passing and its gap acceptance allows, a function of what it perceives,
+which a memoryless policy can learn.
+
+Everything is seeded (episode seeds ``SeedSequence([seed, round, driver, episode])``, torch through
+``torch.manual_seed``): two runs with one seed give identical parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from sharedenv.drivers.scripted import DriverParams, ScriptedDriver
+from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, delay_steps
+from sharedenv.validation import check_fields, ranged
+
+__all__ = ["ImitationParams", "Demonstrations", "collect", "clone", "fit_value", "pretrain"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ImitationParams:
+    """Imitation pre-training (the ``[imitation]`` table of a training TOML; see the module docstring)."""
+
+    population: str = ""
+    """Scripted population to imitate (shipped name or TOML path; "" = no pre-training: RL from scratch)."""
+    drivers: int = ranged(0, 0, 10_000)
+    """Use the first n drivers of the population (0: all) [-]."""
+    episodes: int = ranged(4, 1, 10_000)
+    """Demonstration episodes per driver and round [-]."""
+    dagger_rounds: int = ranged(2, 0, 100)
+    """DAgger rounds after the demonstrations [-]."""
+    epochs: int = ranged(20, 1, 10_000)
+    """Cloning passes over the data after each round [-]."""
+    batch_size: int = ranged(256, 1, 1_000_000)
+    """Minibatch size [samples]."""
+    learning_rate: float = ranged(1e-3, 0.0, 1.0, low_open=True)
+    """Adam step size of cloning and of the value pre-fit [-]."""
+    value_epochs: int = ranged(10, 0, 10_000)
+    """Passes of the value pre-fit (PPO; 0 = none) [-]."""
+    gamma: float = ranged(0.99, 0.0, 1.0)
+    """Discount of the value pre-fit's returns (use the PPO gamma) [-]."""
+    weight_decay: float = ranged(1e-5, 0.0, 1.0)
+    """Adam weight decay [-]."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if not isinstance(self.population, str):
+            raise TypeError(f"ImitationParams.population = {self.population!r}: expected a name or path")
+
+
+@dataclasses.dataclass
+class Demonstrations:
+    """The labelled data set: percepts (scaled, delayed), the scripted actions, and per-step returns."""
+
+    obs: list[np.ndarray] = dataclasses.field(default_factory=list)
+    actions: list[np.ndarray] = dataclasses.field(default_factory=list)
+    returns: list[np.ndarray] = dataclasses.field(default_factory=list)
+    episodes: int = 0
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.concatenate(self.obs).astype(np.float32), np.concatenate(self.actions).astype(np.float32)
+
+    @property
+    def steps(self) -> int:
+        return int(sum(len(a) for a in self.actions))
+
+
+def _episode_seed(seed: int, round_: int, driver: int, episode: int) -> int:
+    return int(np.random.SeedSequence([seed, round_, driver, episode]).generate_state(1)[0])
+
+
+def _discounted(rewards: Sequence[float], gamma: float) -> np.ndarray:
+    out = np.zeros(len(rewards), np.float32)
+    acc = 0.0
+    for i in range(len(rewards) - 1, -1, -1):
+        acc = float(rewards[i]) + gamma * acc
+        out[i] = acc
+    return out
+
+
+def collect(env: Any, drivers: Sequence[DriverParams], episodes: int, reaction_time: float, seed: int,
+            round_: int = 0, learner: Any = None, gamma: float = 0.99) -> Demonstrations:
+    """One round of labelled episodes on ``env`` (a raw sharedenv env, not wrapped).
+
+    ``learner`` None: the scripted drivers drive (demonstrations). Otherwise ``learner.predict(percept)``
+    drives and the scripted driver, fed the same observations, labels each step (DAgger).
+    """
+    base = env.unwrapped
+    line = ObservationDelay(delay_steps(reaction_time, base.plant_config.rates.control_dt))
+    data = Demonstrations()
+    for di, params in enumerate(drivers):
+        for ep in range(episodes):
+            s = _episode_seed(seed, round_, di, ep)
+            obs, _ = env.reset(seed=s, options={"driver_arm": params.arm})
+            expert = ScriptedDriver(dataclasses.replace(params, overtake_delay=0.0), action_mode=base.action_mode,
+                                    dt=base.plant_config.rates.control_dt, driver_input=base.driver_input,
+                                    overtake=base.episode_spec.truck_enabled)
+            expert.reset(s)
+            percept = line.reset(obs.astype(np.float32)) / OBS_SCALE
+            seen, labels, rewards = [], [], []
+            while True:
+                label, _ = expert.predict(obs, deterministic=True)
+                seen.append(percept)
+                labels.append(label)
+                action = label if learner is None else learner.predict(percept, deterministic=True)[0]
+                obs, reward, terminated, truncated, _ = env.step(np.asarray(action, np.float32))
+                rewards.append(float(reward))
+                percept = line.push(obs.astype(np.float32)) / OBS_SCALE
+                if terminated or truncated:
+                    break
+            data.obs.append(np.asarray(seen, np.float32))
+            data.actions.append(np.asarray(labels, np.float32).reshape(len(labels), -1))
+            data.returns.append(_discounted(rewards, gamma))
+            data.episodes += 1
+    return data
+
+
+def _mean_action(policy: Any, obs: Any) -> Any:
+    """The policy's deterministic action before clipping: PPO's Gaussian mean, SAC's squashed actor mean."""
+    import torch
+
+    if hasattr(policy, "mlp_extractor"):           # SB3 ActorCriticPolicy (PPO)
+        latent = policy.mlp_extractor.forward_actor(policy.extract_features(obs, policy.pi_features_extractor))
+        return policy.action_net(latent)
+    actor = policy.actor                            # SB3 SACPolicy
+    return torch.tanh(actor.mu(actor.latent_pi(actor.extract_features(obs, actor.features_extractor))))
+
+
+def _batches(n: int, batch_size: int, generator: Any) -> Any:
+    import torch
+
+    order = torch.randperm(n, generator=generator)
+    return (order[i:i + batch_size] for i in range(0, n, batch_size))
+
+
+def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
+    """Fit the policy's mean action to the labels (MSE); returns the last epoch's mean loss."""
+    import torch
+
+    obs_np, act_np = data.arrays()
+    obs, act = torch.as_tensor(obs_np), torch.as_tensor(act_np)
+    modules = [policy.mlp_extractor, policy.action_net] if hasattr(policy, "mlp_extractor") else [
+        policy.actor.latent_pi, policy.actor.mu]
+    weights = [p for m in modules for p in m.parameters()]
+    opt = torch.optim.Adam(weights, lr=params.learning_rate, weight_decay=params.weight_decay)
+    loss_sum = 0.0
+    for _ in range(params.epochs):
+        loss_sum, count = 0.0, 0
+        for idx in _batches(len(obs), params.batch_size, generator):
+            loss = torch.mean((_mean_action(policy, obs[idx]) - act[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += float(loss.detach()) * len(idx)
+            count += len(idx)
+        loss_sum /= max(count, 1)
+    return loss_sum
+
+
+def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
+    """Fit a PPO policy's value head to the discounted returns (MSE); returns the last epoch's mean loss."""
+    import torch
+
+    obs = torch.as_tensor(np.concatenate(data.obs).astype(np.float32))
+    ret = torch.as_tensor(np.concatenate(data.returns).astype(np.float32))
+    weights = list(policy.mlp_extractor.value_net.parameters()) + list(policy.value_net.parameters())
+    opt = torch.optim.Adam(weights, lr=params.learning_rate)
+    loss_sum = 0.0
+    for _ in range(params.value_epochs):
+        loss_sum, count = 0.0, 0
+        for idx in _batches(len(obs), params.batch_size, generator):
+            value = policy.predict_values(obs[idx]).reshape(-1)
+            loss = torch.mean((value - ret[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += float(loss.detach()) * len(idx)
+            count += len(idx)
+        loss_sum /= max(count, 1)
+    return loss_sum
+
+
+class _Percept:
+    """The policy as a learner of :func:`collect` (it is given the scaled, delayed percept)."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+
+    def predict(self, percept: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        action, _ = self.policy.predict(percept, deterministic=deterministic)
+        return np.asarray(action, np.float32), None
+
+
+def pretrain(policy: Any, env: Any, drivers: Sequence[DriverParams], params: ImitationParams,
+             reaction_time: float, seed: int) -> dict[str, Any]:
+    """Demonstrations, cloning, DAgger rounds and the value pre-fit (module docstring) on ``policy`` in place.
+
+    Returns a summary per round (episodes, samples, cloning loss, the learner's mean return) for the metadata.
+    """
+    import torch
+
+    generator = torch.Generator().manual_seed(seed)
+    policy.set_training_mode(True)
+    data = collect(env, drivers, params.episodes, reaction_time, seed, 0, gamma=params.gamma)
+    rounds = [{"round": 0, "episodes": data.episodes, "samples": data.steps,
+               "loss": clone(policy, data, params, generator)}]
+    last = data
+    for r in range(1, params.dagger_rounds + 1):
+        policy.set_training_mode(False)
+        last = collect(env, drivers, params.episodes, reaction_time, seed, r, learner=_Percept(policy),
+                       gamma=params.gamma)
+        policy.set_training_mode(True)
+        for name in ("obs", "actions", "returns"):
+            getattr(data, name).extend(getattr(last, name))
+        data.episodes += last.episodes
+        rounds.append({"round": r, "episodes": last.episodes, "samples": data.steps,
+                       "learner_mean_discounted_return": float(np.mean([x[0] for x in last.returns])),
+                       "loss": clone(policy, data, params, generator)})
+    value_loss = None
+    if hasattr(policy, "mlp_extractor") and params.value_epochs > 0:
+        value_loss = fit_value(policy, last, params, generator)
+    policy.set_training_mode(False)
+    return {"rounds": rounds, "value_loss": value_loss, "drivers": [d.name for d in drivers]}
