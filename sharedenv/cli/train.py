@@ -59,7 +59,8 @@ def _run(args: argparse.Namespace) -> int:
     assert result.path is not None
     final = result.evaluations[-1] if result.evaluations else None
     print(f"saved {result.path} ({result.path.stat().st_size / 1024:.0f} kB) after {config.timesteps} steps in "
-          f"{result.seconds:.1f} s ({config.timesteps / max(result.seconds, 1e-9):.0f} steps/s)")
+          f"{result.seconds:.1f} s wall, {result.cpu_seconds:.1f} s CPU"
+          + (f" ({config.timesteps / max(result.seconds, 1e-9):.0f} steps/s)" if config.timesteps else ""))
     if final is not None:
         print("final evaluation: " + json.dumps({k: (round(v, 4) if isinstance(v, float) and math.isfinite(v)
                                                       else v) for k, v in final.items()}))

@@ -70,7 +70,7 @@ import sys
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 
@@ -130,7 +130,7 @@ class RecordedSpec:
     """Condition name -> its episode log files [absolute paths], sorted."""
 
 
-DriverSpec = Union[DriverParams, SurrogateSpec, RecordedSpec]
+DriverSpec = DriverParams | SurrogateSpec | RecordedSpec
 """One entry of a population."""
 
 

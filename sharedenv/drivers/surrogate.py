@@ -197,7 +197,8 @@ def _load_trusted(path: Path, meta: dict[str, Any] | None) -> tuple[Any, dict[st
         meta = {"algo": algo, "action_mode": "angle", "reaction_time": 0.2, "control_dt": CONTROL_DT,
                 "obs_scale": [float(x) for x in OBS_SCALE], "foreign": True}
     _check_metadata(path, meta, need_policy=False)
-    model = {"ppo": PPO, "sac": SAC}[meta["algo"]].load(path, device="cpu")
+    algos: dict[str, Any] = {"ppo": PPO, "sac": SAC}
+    model = algos[meta["algo"]].load(path, device="cpu")
     return model.policy, meta
 
 

@@ -199,10 +199,13 @@ class TrainResult:
     """The trained SB3 model."""
     config: TrainConfig
     seconds: float
-    """Wall time of ``model.learn`` (periodic evaluations included) [s]."""
+    """Wall time of the imitation and ``model.learn`` (periodic evaluations included) [s]."""
     evaluations: list[dict[str, Any]]
     """One entry per periodic evaluation (timesteps, mean return, rates); see :func:`evaluate`."""
     path: Path | None = None
+    cpu_seconds: float = 0.0
+    """CPU time of this process over the same span [s] (SubprocVecEnv workers not included): on a shared
+    machine a steadier measure than the wall time."""
     imitation: dict[str, Any] | None = None
     """The imitation pre-training summary (:func:`sharedenv.drivers.imitation.pretrain`), None without it."""
 
@@ -396,7 +399,7 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
     imitation = None
     try:
         model = build_model(config, venv)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if config.imitation.population:
             imitation = _pretrain(model, config, scenario)
         if config.timesteps > 0:
@@ -404,11 +407,11 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
                         callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
         elif config.eval_every > 0:
             evaluations.append({"timesteps": 0, **evaluate(model, config)})
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         venv.close()
     result = TrainResult(model=model, config=config, seconds=seconds, evaluations=evaluations,
-                         imitation=imitation)
+                         imitation=imitation, cpu_seconds=cpu)
     if out is not None:
         result.path = save(result, out, command=command)
     return result
@@ -447,7 +450,8 @@ def metadata(result: TrainResult, command: str | None = None) -> dict[str, Any]:
         "scenario_overrides": cfg.scenario_overrides, "reward": cfg.reward, "arbitration": cfg.arbitration,
         "action_mode": cfg.action_mode, "reaction_time": cfg.reaction_time, "control_dt": 0.05,
         "obs_scale": [float(x) for x in OBS_SCALE], "seed": cfg.seed, "timesteps": cfg.timesteps,
-        "n_envs": cfg.n_envs, "train_seconds": round(result.seconds, 1), "command": command,
+        "n_envs": cfg.n_envs, "train_seconds": round(result.seconds, 1),
+        "train_cpu_seconds": round(result.cpu_seconds, 1), "command": command,
         "final_evaluation": result.evaluations[-1] if result.evaluations else None,
     }
 

@@ -11,6 +11,12 @@ four validation situations, each a variant of the shipped scenarios:
   Raff's critical gap).
 
 and compares each statistic of :data:`sharedenv.drivers.human_stats.HUMAN_REFERENCES` with its band.
+
+Surrogate drivers (a population with ``kind = "surrogate"`` entries, :mod:`sharedenv.drivers.population`) are
+measured with the very same statistics, each only in the situations of the use case it was trained on (a
+corrective surrogate: lane keeping, passing, gaps; an evasive one: the surprise). The gap statistics need the
+driver's own gap decisions (the scripted driver's ``gap_log``): they are not measurable for a surrogate
+(n = 0).
 :func:`report_markdown` writes the table (statistic, human value and source, model value, n, band, pass/fail);
 :func:`save_figures` the distributions. The paper's outcome tables are not a target of this comparison.
 """
@@ -26,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.drivers import human_stats as hs
-from sharedenv.drivers.population import scripted_population
+from sharedenv.drivers.population import DriverParams, SurrogateSpec, load_population, make_driver
 from sharedenv.drivers.scripted import ScriptedDriver, drive_episode
 
 __all__ = ["ValidationConfig", "StatisticRow", "ValidationResult", "SITUATIONS", "run_validation",
@@ -131,7 +137,9 @@ def _runs(values: Sequence[tuple[int, float]]) -> list[float]:
 def run_validation(config: ValidationConfig = ValidationConfig(),
                    progress: Callable[[str], None] | None = None) -> ValidationResult:
     """Drive the population through the validation situations and compute every statistic."""
-    drivers = scripted_population(config.population)
+    drivers = [d for d in load_population(config.population) if isinstance(d, (DriverParams, SurrogateSpec))]
+    if not drivers:
+        raise ValueError(f"{config.population}: no scripted or surrogate driver to validate")
     if config.drivers:
         drivers = drivers[:config.drivers]
     samples: dict[str, list[float]] = {k: [] for k in (
@@ -141,9 +149,12 @@ def run_validation(config: ValidationConfig = ValidationConfig(),
         env = _make_env(use_case, overrides, config.action_mode)
         try:
             for di, params in enumerate(drivers):
+                if isinstance(params, SurrogateSpec) and params.use_case not in ("", use_case):
+                    continue
                 for ep in range(config.episodes):
                     seed = _episode_seed(config.seed, si, di, ep)
-                    log, agent = drive_episode(env, params, seed)
+                    log, agent = (_drive_surrogate(env, params, seed) if isinstance(params, SurrogateSpec)
+                                  else drive_episode(env, params, seed))
                     _collect(situation, log, agent, env.unwrapped, samples)
                 if progress:
                     progress(f"{situation}: {params.name} done")
@@ -151,6 +162,18 @@ def run_validation(config: ValidationConfig = ValidationConfig(),
             env.close()
     rows = _rows(samples)
     return ValidationResult(config, rows, samples)
+
+
+def _drive_surrogate(env: Any, spec: SurrogateSpec, seed: int) -> tuple[Any, None]:
+    """One episode of a surrogate driver (deterministic policy); (log, None: no scripted agent)."""
+    driver = make_driver(spec, env.unwrapped.action_mode)
+    obs, _ = env.reset(seed=seed)
+    driver.reset(seed)
+    while True:
+        action, _ = driver.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            return env.unwrapped.episode_log, None
 
 
 def invasion_reaction_time(t: Any, theta: Any, t_invasion: float) -> float:
@@ -165,7 +188,8 @@ def invasion_reaction_time(t: Any, theta: Any, t_invasion: float) -> float:
     return float(hs.reaction_time(t, theta, t_invasion, threshold, direction=-1))
 
 
-def _collect(situation: str, log: Any, agent: ScriptedDriver, env: Any, samples: dict[str, list[float]]) -> None:
+def _collect(situation: str, log: Any, agent: ScriptedDriver | None, env: Any,
+             samples: dict[str, list[float]]) -> None:
     dt = env.plant_config.rates.control_dt
     t = np.asarray(log["t"])
     e_y = np.asarray(log["e_y"])
@@ -187,7 +211,7 @@ def _collect(situation: str, log: Any, agent: ScriptedDriver, env: Any, samples:
         truck = env.world.truck
         if truck is not None and s[-1] > truck.s:          # the pass was completed ahead of the truck
             samples["left_lane_time"].extend(hs.left_lane_times(e_y, dt, lane_width))
-    elif situation == "gaps":
+    elif situation == "gaps" and agent is not None:
         visible = [(k, g, acc) for k, g, vis, acc in agent.gap_log if vis]
         samples["accepted_gaps"].extend(g for _, g, acc in visible if acc)
         samples["rejected_gaps"].extend(_runs([(k, g) for k, g, acc in visible if not acc]))

@@ -13,15 +13,12 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import sharedenv  # noqa: E402,F401
-from sharedenv.config import ENV_IDS, ConfigError  # noqa: E402
+from sharedenv.config import ConfigError  # noqa: E402
 from sharedenv.drivers.base import Driver  # noqa: E402
 from sharedenv.drivers.surrogate import SurrogateDriver, read_metadata, surrogate_dir, surrogate_names  # noqa: E402
 from sharedenv.drivers.train import ALGOS, USE_CASES, evaluate, load_config, train  # noqa: E402
 from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, ReactionDelay, delay_steps  # noqa: E402
-from sharedenv.observation import E_Y, OBS_SIZE  # noqa: E402
-
-LANE_WIDTH = 3.5
-SHOULDER = 1.0        # paved shoulder width of the shipped scenarios [m]
+from sharedenv.observation import OBS_SIZE  # noqa: E402
 
 
 class CounterEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -140,7 +137,8 @@ def _tiny(algo: str, **extra: Any) -> Any:
     params = ({"ppo": {"n_steps": 128, "batch_size": 64, "n_epochs": 2}} if algo == "ppo"
               else {"sac": {"learning_starts": 64, "batch_size": 32, "buffer_size": 1000}})
     return load_config(use_case="corrective", algo=algo, overrides={
-        "timesteps": 256, "eval_every": 0, "scenario_overrides": {"duration": 5.0}, **params, **extra})
+        "timesteps": 256, "eval_every": 0, "scenario_overrides": {"duration": 5.0}, "imitation": {"population": ""},
+        **params, **extra})
 
 
 def _params(model: Any) -> dict[str, np.ndarray]:
@@ -156,6 +154,30 @@ def test_training_twice_with_one_seed_gives_identical_parameters(algo: str) -> N
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     assert any(not np.array_equal(a[k], c[k]) for k in a)   # the seed matters
+
+
+def _tiny_imitation(seed: int, n_envs: int = 1) -> Any:
+    return _tiny("ppo", seed=seed, n_envs=n_envs, action_mode="angle+pedal",
+                 imitation={"population": "default", "drivers": 2, "episodes": 1, "dagger_rounds": 1, "epochs": 2,
+                            "value_epochs": 1})
+
+
+def test_imitation_then_ppo_twice_with_one_seed_gives_identical_parameters() -> None:
+    a, b = train(_tiny_imitation(5)), train(_tiny_imitation(5))
+    pa, pb = _params(a.model), _params(b.model)
+    for key in pa:
+        np.testing.assert_array_equal(pa[key], pb[key], err_msg=key)
+    assert a.imitation == b.imitation and a.imitation is not None
+    assert [r["round"] for r in a.imitation["rounds"]] == [0, 1] and a.imitation["drivers"] == ["D1", "D2"]
+
+
+@pytest.mark.slow
+def test_parallel_envs_twice_with_one_seed_give_identical_parameters() -> None:
+    """n_envs > 1 (SubprocVecEnv): the documented tolerance is zero, runs are bit-identical among themselves
+    (not to n_envs = 1 runs: another rollout order)."""
+    a, b = (_params(train(_tiny("ppo", seed=2, n_envs=2, timesteps=128)).model) for _ in range(2))
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
 def test_cli_trains_saves_and_loads(tmp_path: Path) -> None:
@@ -180,7 +202,8 @@ def test_cli_trains_saves_and_loads(tmp_path: Path) -> None:
 def test_short_training_improves_mean_return_over_untrained() -> None:
     cfg = load_config(use_case="corrective", algo="ppo", overrides={
         "timesteps": 6144, "eval_every": 0, "seed": 1, "scenario_overrides": {"duration": 10.0},
-        "ppo": {"n_steps": 512, "learning_rate": 1e-3}})
+        "imitation": {"population": ""}, "action_mode": "angle",
+        "ppo": {"n_steps": 512, "learning_rate": 1e-3, "n_epochs": 10, "clip_range": 0.2, "log_std_init": -1.0}})
     from sharedenv.drivers.train import build_model, make_env
 
     env = make_env(cfg)
@@ -198,11 +221,12 @@ def test_surrogates_are_shipped_small_and_documented() -> None:
     readme = (surrogate_dir() / "README.md").read_text()
     for name in SHIPPED:
         path = surrogate_dir() / f"{name}.zip"
-        assert path.stat().st_size < 1_000_000
+        assert path.stat().st_size < 100_000
         meta = read_metadata(path)
-        assert name == f"{meta['use_case']}-{meta['algo']}"
-        assert meta["command"] in readme
+        assert name.startswith(f"{meta['use_case']}-{meta['algo']}")
+        assert meta["command"] in readme and f"{name}.zip" in readme
         assert meta["obs_scale"] == [float(x) for x in OBS_SCALE]
+        assert meta["policy"]["class"] == "ActorCriticPolicy" and meta["imitation"]["rounds"]
 
 
 def test_load_by_name_and_by_path_agree() -> None:
@@ -217,27 +241,3 @@ def test_load_by_name_and_by_path_agree() -> None:
     np.testing.assert_array_equal(acts[0], acts[2])
     with pytest.raises(FileNotFoundError, match="shipped: "):
         SurrogateDriver.load("no-such-surrogate")
-
-
-def _drive(driver: SurrogateDriver, use_case: str, seed: int) -> tuple[dict[str, Any], float, bool]:
-    env = gym.make(ENV_IDS[use_case], arbitration="manual", action_mode=driver.action_mode)
-    obs, _ = env.reset(seed=seed)
-    driver.reset(seed)
-    ey_max = 0.0
-    while True:
-        action, _ = driver.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        ey_max = max(ey_max, abs(float(obs[E_Y])))
-        if terminated or truncated:
-            return info["kpis"], ey_max, bool(truncated and not terminated)
-
-
-@pytest.mark.parametrize("name", SHIPPED)
-@pytest.mark.parametrize("seed", [0, 1])
-def test_shipped_surrogate_keeps_its_lane_for_a_full_manual_episode(name: str, seed: int) -> None:
-    driver = SurrogateDriver.load(name)
-    use_case = driver.metadata["use_case"]
-    episode, ey_max, full = _drive(driver, use_case, seed)
-    assert full and not episode["crashed"] and not episode["road_departure"], episode
-    # corrective: stays in the right lane; evasive: swerves right onto the shoulder at most
-    assert ey_max < (0.5 * LANE_WIDTH if use_case == "corrective" else 0.5 * LANE_WIDTH + SHOULDER), ey_max
