@@ -39,6 +39,7 @@ from sharedenv.kpi import episode_kpis
 from sharedenv.study.stats import wilson
 
 MODE = "angle+pedal"
+POPULATIONS = ("surrogates-corrective", "surrogates-evasive")
 FIRST_SEED = 1000
 """Evaluation seeds FIRST_SEED, FIRST_SEED + 1, ... (disjoint from the training seeds)."""
 
@@ -110,8 +111,9 @@ def maneuvers(episodes: int) -> dict[str, Any]:
             env = _env(use_case, "manual", overrides)
             rows: dict[str, Any] = {}
             rows["scripted D1-D8 (no cue)"] = _cell(env, _scripted_factory(env, cue=False), use_case, episodes)
-            rows["scripted D1-D8 (study: overtake cue)"] = _cell(env, _scripted_factory(env, cue=True), use_case,
-                                                                 episodes)
+            if use_case == "corrective":
+                rows["scripted D1-D8 (study: overtake cue)"] = _cell(env, _scripted_factory(env, cue=True),
+                                                                     use_case, episodes)
             for name in names:
                 rows[name] = _cell(env, _surrogate_factory(name), use_case, episodes)
             out[f"{use_case}/{variant}"] = rows
@@ -123,7 +125,7 @@ def coadaptation(episodes: int) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for arbitration in ("manual", "fuzzy"):
         env = _env("corrective", arbitration)
-        for name in ("corrective-ppo", "corrective-ppo-fuzzy"):
+        for name in (n for n in ("corrective-ppo", "corrective-ppo-fuzzy") if n in surrogate_names()):
             out[f"{name} under {arbitration}"] = _with_kpis(env, _surrogate_factory(name), "corrective", episodes)
         out[f"scripted D1-D8 (no cue) under {arbitration}"] = _with_kpis(
             env, _scripted_factory(env, cue=False), "corrective", episodes)
@@ -137,7 +139,7 @@ def human_likeness(episodes: int) -> dict[str, Any]:
     for r in scripted["rows"]:
         rows[r["key"]] = {"statistic": r["statistic"], "human": r["human"], "band": r["band"],
                           "scripted": r["model"], "scripted_n": r["n"]}
-    for pop in ("surrogates-corrective", "surrogates-evasive"):
+    for pop in POPULATIONS:
         result = run_validation(ValidationConfig(population=pop, episodes=episodes, action_mode=MODE))
         for r in result.rows:
             rows[r.reference.key][pop] = r.model
@@ -189,14 +191,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=30, help="episodes per driver and cell")
     p.add_argument("--validation-episodes", type=int, default=3, help="episodes per driver and situation")
     p.add_argument("--out", type=Path, default=Path("docs"))
+    p.add_argument("--parts", default="maneuvers,coadaptation,human_likeness",
+                   help="comma-separated parts to (re)compute; the others are kept from OUT/surrogates.json")
     args = p.parse_args(argv)
     command = (f"python benchmarks/surrogates_report.py --episodes {args.episodes} --validation-episodes "
                f"{args.validation_episodes} --out {args.out}")
-    doc = {"episodes": args.episodes, "first_seed": FIRST_SEED, "command": command,
-           "maneuvers": maneuvers(args.episodes), "coadaptation": coadaptation(args.episodes),
-           "human_likeness": human_likeness(args.validation_episodes),
-           "populations": {p: [s.name for s in load_population(p)] for p in
-                           ("surrogates-corrective", "surrogates-evasive")}}
+    parts = set(args.parts.split(","))
+    stored = args.out / "surrogates.json"
+    doc = json.loads(stored.read_text(encoding="utf-8")) if parts != {"maneuvers", "coadaptation",
+                                                                      "human_likeness"} else {}
+    doc.update({"episodes": args.episodes, "first_seed": FIRST_SEED, "command": command,
+                "populations": {p: [s.name for s in load_population(p)] for p in POPULATIONS}})
+    for part, fn, n in (("maneuvers", maneuvers, args.episodes), ("coadaptation", coadaptation, args.episodes),
+                        ("human_likeness", human_likeness, args.validation_episodes)):
+        if part in parts:
+            doc[part] = fn(n)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "surrogates.json").write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n", encoding="utf-8")
     (args.out / "surrogates.md").write_text(markdown(doc, command), encoding="utf-8")

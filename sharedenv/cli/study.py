@@ -126,7 +126,8 @@ def _study_cli(args: argparse.Namespace) -> int:
             print(f"WARNING: condition {c!r}: {n_ev} {label} events (< {MIN_EVENTS}): too few for a verdict; "
                   "use more --events or --drivers", file=sys.stderr)
     t = result.timing
-    print(f"{result.episodes_run} episodes run, {result.episodes_resumed} resumed, {t['run_time_s']:.1f} s "
+    scored = f", {result.episodes_scored} recorded scored" if result.episodes_scored else ""
+    print(f"{result.episodes_run} episodes run, {result.episodes_resumed} resumed{scored}, {t['run_time_s']:.1f} s "
           f"wall time; report: {result.paths['report']}")
     return 0
 

@@ -188,6 +188,8 @@ class StudyResult:
     """Episodes taken from valid stored files."""
     timing: dict[str, Any]
     """The timing.json document (wall-clock, not reproducible)."""
+    episodes_scored: int = 0
+    """Recorded episodes (sessions of recorded drivers) scored, not simulated."""
 
 
 def _percentiles(a: Sequence[float]) -> dict[str, float | None]:
@@ -297,7 +299,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     }
     paths["timing"] = out / "timing.json"
     write_atomic(paths["timing"], json.dumps(timing, sort_keys=True, indent=2) + "\n")
-    return StudyResult(config, records, kpis, paths, len(todo), resumed, timing)
+    return StudyResult(config, records, kpis, paths, len(todo), resumed, timing,
+                       sum(len(r) for r in recorded.values()))
 
 
 def _recorded_records(config: StudyConfig) -> dict[str, list[tuple[EpisodeRecord, Path]]]:
@@ -385,4 +388,4 @@ def _score_recorded(config: StudyConfig) -> StudyResult:
               "trace": {"condition": cond, "file": str(first[cond][1])}}
     write_atomic(paths["timing"], json.dumps(timing, sort_keys=True, indent=2) + "\n")
     return StudyResult(config, {c: sorted(r, key=lambda x: (x.driver, x.seed)) for c, r in records.items()},
-                       kpis_doc, paths, 0, sum(map(len, records.values())), timing)
+                       kpis_doc, paths, 0, 0, timing, sum(map(len, records.values())))

@@ -314,7 +314,7 @@ def test_recorded_sessions_are_scored_like_the_simulated_study(study, tmp_path, 
         (sessions / driver).mkdir(parents=True, exist_ok=True)
         shutil.copy(npz, sessions / driver / f"{npz.parent.name}_{npz.stem}.episode.npz")
     result = run_study(small(tmp_path / "scored", drivers=str(sessions)), progress=False)
-    assert result.episodes_run == 0 and result.episodes_resumed == 4
+    assert result.episodes_run == 0 and result.episodes_resumed == 0 and result.episodes_scored == 4
     assert (tmp_path / "scored" / "kpis.json").read_bytes() == (out / "kpis.json").read_bytes()
     assert (tmp_path / "scored" / "trace.png").is_file()
     with pytest.raises(StudyConfigError, match="episode.npz"):

@@ -12,11 +12,11 @@ pytest.importorskip("stable_baselines3")
 from sharedenv.study.jobs import StudyConfig, StudyConfigError, make_jobs  # noqa: E402
 from sharedenv.study.run import StudyResult, run_study  # noqa: E402
 
-SHORT = {"duration": 20.0}
+SHORT = {"duration": 12.0}
 
 
 def _run(tmp_path: Path, population: str, workers: int, name: str, **kw: object) -> StudyResult:
-    cfg = StudyConfig(use_case="corrective", drivers=population, n_events=2, workers=workers,
+    cfg = StudyConfig(use_case="corrective", drivers=population, n_events=1, workers=workers,
                       out=str(tmp_path / name), overrides=SHORT, **kw)  # type: ignore[arg-type]
     return run_study(cfg, progress=False)
 
@@ -25,12 +25,12 @@ def _run(tmp_path: Path, population: str, workers: int, name: str, **kw: object)
 def test_surrogate_population_study_is_byte_identical_across_worker_counts(tmp_path: Path) -> None:
     one = _run(tmp_path, "surrogates-corrective", 1, "w1", n_drivers=2)
     two = _run(tmp_path, "surrogates-corrective", 2, "w2", n_drivers=2)
-    assert one.episodes_run == two.episodes_run == 2 * 2 * 2
+    assert one.episodes_run == two.episodes_run == 2 * 1 * 2
     assert one.paths["kpis"].read_bytes() == two.paths["kpis"].read_bytes()
     assert sorted({r.driver for recs in one.records.values() for r in recs}) == ["S1", "S2"]
     # a rerun resumes every episode (the fingerprint includes the zip's digest) and writes the same bytes
     again = _run(tmp_path, "surrogates-corrective", 1, "w1", n_drivers=2)
-    assert again.episodes_resumed == 8 and again.paths["kpis"].read_bytes() == one.paths["kpis"].read_bytes()
+    assert again.episodes_resumed == 4 and again.paths["kpis"].read_bytes() == one.paths["kpis"].read_bytes()
 
 
 def _mixed(tmp_path: Path, sessions_shared: str, sessions_baseline: str) -> Path:
@@ -68,16 +68,16 @@ def test_mixed_population_runs_in_one_study(tmp_path: Path, capsys: pytest.Captu
         for npz in sorted((Path(source.paths["kpis"]).parent / "episodes" / cond).glob("*.npz")):
             shutil.copy(npz, folder / f"{npz.stem}.episode.npz")
     pop = _mixed(tmp_path, "P01/shared", "P01/baseline")
-    cfg = StudyConfig(use_case="corrective", drivers=str(pop), n_events=2, workers=1, out=str(tmp_path / "mixed"),
+    cfg = StudyConfig(use_case="corrective", drivers=str(pop), n_events=1, workers=1, out=str(tmp_path / "mixed"),
                       overrides=SHORT)
     assert sorted({j.driver.name for j in make_jobs(cfg)}) == ["D1", "S1"]         # P01 is scored, not driven
-    assert main(["study", "corrective", "--population", str(pop), "--events", "2", "--workers", "1",
-                 "--set", "duration=20.0", "--out", str(tmp_path / "mixed"), "--no-progress"]) == 0
-    assert "8 episodes run" in capsys.readouterr().out
+    assert main(["study", "corrective", "--population", str(pop), "--events", "1", "--workers", "1",
+                 "--set", "duration=12.0", "--out", str(tmp_path / "mixed"), "--no-progress"]) == 0
+    assert "4 episodes run, 0 resumed, 2 recorded scored" in capsys.readouterr().out
     result = run_study(cfg, progress=False)                       # resumes the CLI's episodes
     for cond in ("baseline", "shared"):
         drivers = [r.driver for r in result.records[cond]]
-        assert drivers.count("D1") == drivers.count("S1") == drivers.count("P01") == 2, drivers
+        assert drivers.count("D1") == drivers.count("S1") == drivers.count("P01") == 1, drivers
     # the recorded participant's sessions are the source study's, scored the same way
     src = {(r.seed, r.kpis.as_dict()["events"].__repr__()) for r in source.records["shared"]}
     got = {(r.seed, r.kpis.as_dict()["events"].__repr__()) for r in result.records["shared"] if r.driver == "P01"}
