@@ -152,6 +152,7 @@ def _num(x: Any) -> str:
 
 
 def markdown(doc: dict[str, Any], command: str) -> str:
+    doc = {"maneuvers": {}, "human_likeness": {}, "coadaptation": {}, **doc}
     lines = ["# Surrogate drivers: evaluation", "", f"Written by `{command}` (benchmarks/surrogates_report.py); "
              f"seeds {FIRST_SEED}–{FIRST_SEED + doc['episodes'] - 1}, deterministic policies, action mode "
              f"`{MODE}`. Rates are episodes k/n (%, Wilson 95 % interval).", ""]
@@ -198,8 +199,7 @@ def main(argv: list[str] | None = None) -> int:
                f"{args.validation_episodes} --out {args.out}")
     parts = set(args.parts.split(","))
     stored = args.out / "surrogates.json"
-    doc = json.loads(stored.read_text(encoding="utf-8")) if parts != {"maneuvers", "coadaptation",
-                                                                      "human_likeness"} else {}
+    doc = json.loads(stored.read_text(encoding="utf-8")) if stored.is_file() else {}
     doc.update({"episodes": args.episodes, "first_seed": FIRST_SEED, "command": command,
                 "populations": {p: [s.name for s in load_population(p)] for p in POPULATIONS}})
     for part, fn, n in (("maneuvers", maneuvers, args.episodes), ("coadaptation", coadaptation, args.episodes),
