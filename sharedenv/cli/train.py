@@ -78,7 +78,8 @@ def _run(args: argparse.Namespace) -> int:
     done = int(result.model.num_timesteps)
     extra = f" ({config.timesteps} requested; the last rollout completed)" if done != config.timesteps else ""
     print(f"saved {result.path} ({result.path.stat().st_size / 1024:.0f} kB) after {done} env steps{extra} in "
-          f"{result.seconds:.1f} s ({done / max(result.seconds, 1e-9):.0f} steps/s)")
+          f"{result.seconds:.1f} s wall, {result.cpu_seconds:.1f} s CPU"
+          + (f" ({done / max(result.seconds, 1e-9):.0f} steps/s)" if done else ""))
     if final is not None:
         print("final evaluation: " + json.dumps({k: (round(v, 4) if isinstance(v, float) and math.isfinite(v)
                                                       else v) for k, v in final.items()}))
