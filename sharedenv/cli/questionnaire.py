@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from sharedenv.files import write_atomic
+from sharedenv.files import check_output_path, write_atomic
 from sharedenv.study.questionnaire import (
     QuestionnaireError,
     compare,
@@ -28,14 +28,15 @@ def _run(args: argparse.Namespace) -> int:
         responses = read_responses(args.responses)
         scores = score(responses)
         conds = list(scores)
-        pair = args.conditions.split(",") if args.conditions else conds[:2]
-        if len(pair) != 2:
+        pair = [c.strip() for c in args.conditions.split(",")] if args.conditions is not None else conds[:2]
+        if args.conditions is not None and (len(pair) != 2 or not all(pair)):
             raise QuestionnaireError(f"--conditions needs two names A,B; got {args.conditions!r}")
-        tests = compare(responses, pair[0], pair[1]) if len(conds) >= 2 else {}
+        tests = compare(responses, pair[0], pair[1]) if len(pair) == 2 else {}
     except QuestionnaireError as exc:
         print(f"sharedenv questionnaire: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(args.responses).resolve().parent
+    check_output_path(out / "questionnaire.json", "--out")
     print(format_table(scores, tests))
     plot_acceptance(scores, out / "acceptance.png")
     if any(s.adhoc is not None for s in scores.values()):
@@ -53,7 +54,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                               description=__doc__.splitlines()[0])
     p.add_argument("responses", help="responses CSV (participant,condition,vdl1..vdl9[,adhoc1..adhoc4])")
     p.add_argument("--out", default=None, help="output folder (default: the CSV's folder)")
-    p.add_argument("--conditions", default=None, 
+    p.add_argument("--conditions", default=None,
                    help="the two conditions to compare, A,B (default: the first two in the file)")
     p.set_defaults(func=_run)
     return p

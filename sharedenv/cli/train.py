@@ -11,7 +11,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from sharedenv.cli.main import float_in, int_at_least
+from sharedenv.control.arbitration import make_arbitration
 from sharedenv.drivers.train import ALGOS, USE_CASES, load_config, train
+from sharedenv.files import check_output_path
 from sharedenv.validation import ConfigError
 
 __all__ = ["add_parser"]
@@ -27,16 +30,17 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--algo", choices=ALGOS, default=None, help="algorithm (default: ppo, or the --config file's)")
     p.add_argument("--config", type=Path, default=None, metavar="TOML",
                    help="hyperparameter TOML (default: the shipped one)")
-    p.add_argument("--timesteps", type=int, default=None, metavar="N", help="total env steps (default: the config's)")
-    p.add_argument("--seed", type=int, default=None, metavar="S",
+    p.add_argument("--timesteps", type=int_at_least(1), default=None, metavar="N",
+                   help="total env steps (default: the config's)")
+    p.add_argument("--seed", type=int_at_least(0), default=None, metavar="S",
                    help="seed (torch, numpy, envs; default: the config's)")
-    p.add_argument("--n-envs", type=int, default=None, metavar="K",
+    p.add_argument("--n-envs", type=int_at_least(1, 256), default=None, metavar="K",
                    help="parallel envs (> 1: SubprocVecEnv; default: the config's)")
     p.add_argument("--arbitration", default=None, metavar="NAME",
                    help="arbitration variant during training (default: the config's, manual)")
-    p.add_argument("--reaction-time", type=float, default=None, metavar="S",
+    p.add_argument("--reaction-time", type=float_in(0.0, 5.0), default=None, metavar="S",
                    help="observation delay [s] (default: the config's)")
-    p.add_argument("--eval-every", type=int, default=None, metavar="N",
+    p.add_argument("--eval-every", type=int_at_least(0), default=None, metavar="N",
                    help="evaluate every N env steps (0 = never; default: the config's)")
     p.add_argument("--out", type=Path, default=None, metavar="ZIP",
                    help="output zip (default: <use_case>-<algo>.zip in the current folder)")
@@ -61,6 +65,12 @@ def _run(args: argparse.Namespace) -> int:
         print(f"sharedenv train: error: {exc}", file=sys.stderr)
         return 2
     out = args.out if args.out is not None else Path(f"{config.use_case}-{config.algo}.zip")
+    try:                        # refused before training, not after it
+        make_arbitration(config.arbitration, config.use_case)
+        check_output_path(out, "--out")
+    except ValueError as exc:
+        print(f"sharedenv train: error: {exc}", file=sys.stderr)
+        return 2
     command = _command(args, out)
     result = train(config, out, progress=not args.no_progress, verbose=True, command=command)
     assert result.path is not None

@@ -67,7 +67,6 @@ import dataclasses
 import hashlib
 import importlib.resources
 import sys
-import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -76,6 +75,7 @@ import numpy as np
 
 from sharedenv.config import ArmParams, ConfigError, from_mapping
 from sharedenv.drivers.scripted import DriverParams
+from sharedenv.files import is_explicit_path, load_toml
 
 __all__ = ["sample_population", "load_population", "scripted_population", "population_toml", "population_dir",
            "DEFAULT_SEED", "POPULATION_FIXED", "KINDS", "SurrogateSpec", "RecordedSpec", "DriverSpec", "make_driver",
@@ -238,13 +238,15 @@ def population_dir() -> Path:
 
 
 def _population_path(name_or_path: str | Path) -> Path:
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
+    """The file of a population: a path as given (:func:`sharedenv.files.is_explicit_path`), else the shipped
+    population of that name (never shadowed by a file in the current folder)."""
+    if is_explicit_path(name_or_path):
+        return Path(name_or_path)
     candidate = population_dir() / f"{name_or_path}.toml"
     if not candidate.is_file():
         shipped = sorted(p.stem for p in population_dir().glob("*.toml"))
-        raise ConfigError(f"{name_or_path}: no such population file or name; shipped: {shipped}")
+        raise ConfigError(f"{name_or_path}: no such shipped population; shipped: {shipped} (or pass a path such "
+                          "as ./name.toml)")
     return candidate
 
 
@@ -305,7 +307,8 @@ def _recorded_spec(where: str, table: Mapping[str, Any], folder: Path) -> Record
 
 
 def load_population(name_or_path: str | Path, *, trusted: bool = False) -> list[DriverSpec]:
-    """Load a population by name (``"default"`` -> agents/populations/default.toml) or by path.
+    """Load a population by name (``"default"`` -> agents/populations/default.toml) or by path (an argument
+    with a folder separator or a suffix, e.g. ``./mine.toml``: :func:`sharedenv.files.is_explicit_path`).
 
     Args:
         name_or_path: a shipped population name or a TOML path (module docstring: the format).
@@ -320,10 +323,7 @@ def load_population(name_or_path: str | Path, *, trusted: bool = False) -> list[
             missing surrogate or session file; the message names the file, the driver and the key.
     """
     path = _population_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    data = load_toml(path)
     unknown = sorted(set(data) - set(_TOP_KEYS))
     if unknown:
         raise ConfigError(f"{path}: unknown key {unknown[0]!r}; allowed keys: {list(_TOP_KEYS)}")

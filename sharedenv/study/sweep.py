@@ -46,7 +46,6 @@ import json
 import math
 import re
 import sys
-import tomllib
 import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -55,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.config import ConfigError, merge_mappings
-from sharedenv.files import write_atomic
+from sharedenv.files import load_toml, write_atomic
 from sharedenv.kpi import USE_CASES
 from sharedenv.study.jobs import StudyConfig, StudyConfigError, make_jobs
 from sharedenv.study.report import EpisodeRecord
@@ -71,6 +70,7 @@ class SweepError(ConfigError):
 
 
 def _safe(name: str) -> str:
+    """A readable folder name of a row label (lossy: labels that map to the same name are refused on load)."""
     return re.sub(r"[^A-Za-z0-9._-]", "_", name)
 
 
@@ -242,12 +242,7 @@ def load_sweep(path: str | Path) -> SweepConfig:
         SweepError: missing file, invalid TOML, unknown key, wrong type or invalid value (file and key named).
     """
     p = str(path)
-    if not Path(path).is_file():
-        raise SweepError(f"{p}: file not found")
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SweepError(f"{p}: invalid TOML: {exc}") from None
+    data = load_toml(path, SweepError)
     for key, value in data.items():
         if key not in _TOP:
             raise SweepError(f"{p}: {key}: unknown key; allowed {sorted(_TOP)}")

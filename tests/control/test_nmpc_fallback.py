@@ -14,8 +14,7 @@ from sharedenv.control.nmpc.solver import SharedSteeringNMPC
 
 
 def test_auto_backend_without_compiler_warns_and_solves_with_casadi(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(solver_module, "_compiled_library", lambda *a, **k: None)
-    monkeypatch.setattr(solver_module.shutil, "which", lambda name: None)
+    monkeypatch.setattr(solver_module, "load_kernel", lambda *a, **k: solver_module.NO_COMPILER)
     with pytest.warns(RuntimeWarning, match=r"compiled NMPC cannot be built \(no gcc on PATH\).*CasADi backend"):
         nmpc = SharedSteeringNMPC(CORRECTIVE_NMPC, backend="auto")
     assert nmpc.backend == "casadi"
