@@ -269,9 +269,8 @@ def _surrogate_spec(where: str, table: Mapping[str, Any], folder: Path, trusted:
 
     _keys(where, table, ("kind", "name", "surrogate"))
     name, ref = _string(where, table, "name"), _string(where, table, "surrogate")
-    is_path = "/" in ref or "\\" in ref or ref.endswith(".zip")
     try:
-        path = resolve(folder / ref if is_path else ref)
+        path = resolve(folder / ref if is_explicit_path(ref) else ref)
         meta = read_metadata(path)
     except (FileNotFoundError, ValueError) as exc:
         if not (trusted and isinstance(exc, ValueError)):

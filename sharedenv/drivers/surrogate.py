@@ -37,6 +37,7 @@ import numpy as np
 from sharedenv.config import ACTION_MODES
 from sharedenv.drivers.base import BaseDriver, action_dim
 from sharedenv.drivers.wrappers import CONTROL_DT, ObservationDelay, delay_steps
+from sharedenv.files import is_explicit_path
 from sharedenv.observation import OBS_SIZE
 
 __all__ = ["SurrogateDriver", "UntrustedSurrogateError", "surrogate_dir", "surrogate_names", "read_metadata",
@@ -203,12 +204,17 @@ def _load_trusted(path: Path, meta: dict[str, Any] | None) -> tuple[Any, dict[st
 
 
 def resolve(name_or_path: str | Path) -> Path:
-    """The zip of a shipped surrogate name or a path (FileNotFoundError naming the shipped ones)."""
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    if isinstance(name_or_path, str) and "/" not in name_or_path and "\\" not in name_or_path:
-        entry = surrogate_dir() / f"{name_or_path.removesuffix('.zip')}.zip"
+    """The zip of a shipped surrogate name or a path (FileNotFoundError naming the shipped ones).
+
+    A name without a folder separator or suffix is a shipped name, so a file in the current folder never
+    shadows a shipped surrogate (:func:`sharedenv.files.is_explicit_path`); ``./corrective-ppo.zip`` is a path.
+    """
+    if is_explicit_path(name_or_path):
+        path = Path(name_or_path)
+        if path.is_file():
+            return path
+    else:
+        entry = surrogate_dir() / f"{name_or_path}.zip"
         if entry.is_file():
             return entry
     raise FileNotFoundError(f"surrogate {str(name_or_path)!r}: no such file and no shipped surrogate of that name; "

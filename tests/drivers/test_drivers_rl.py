@@ -253,3 +253,15 @@ def test_load_by_name_and_by_path_agree() -> None:
     np.testing.assert_array_equal(acts[0], acts[2])
     with pytest.raises(FileNotFoundError, match="shipped: "):
         SurrogateDriver.load("no-such-surrogate")
+
+
+def test_a_file_in_the_current_folder_never_shadows_a_shipped_surrogate(tmp_path, monkeypatch) -> None:
+    from sharedenv.drivers.surrogate import resolve
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "corrective-ppo").write_bytes(b"planted")
+    (tmp_path / "corrective-ppo.zip").write_bytes(b"planted")
+    assert resolve("corrective-ppo") == surrogate_dir() / "corrective-ppo.zip"
+    assert resolve("./corrective-ppo.zip") == Path("./corrective-ppo.zip")
+    with pytest.raises(FileNotFoundError, match="shipped: "):
+        resolve("./no-such.zip")
