@@ -4,20 +4,15 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from sharedenv.files import write_atomic
 from sharedenv.study.questionnaire import (
     QuestionnaireError,
-    compare,
     format_table,
-    plot_acceptance,
-    plot_adhoc,
     read_responses,
-    score,
+    write_questionnaire_report,
 )
 
 __all__ = ["add_parser"]
@@ -26,23 +21,15 @@ __all__ = ["add_parser"]
 def _run(args: argparse.Namespace) -> int:
     try:
         responses = read_responses(args.responses)
-        scores = score(responses)
-        conds = list(scores)
-        pair = args.conditions.split(",") if args.conditions else conds[:2]
-        if len(pair) != 2:
+        out = Path(args.out) if args.out else Path(args.responses).resolve().parent
+        pair = args.conditions.split(",") if args.conditions else None
+        if pair is not None and len(pair) != 2:
             raise QuestionnaireError(f"--conditions needs two names A,B; got {args.conditions!r}")
-        tests = compare(responses, pair[0], pair[1]) if len(conds) >= 2 else {}
+        written = write_questionnaire_report(responses, out, pair)
     except QuestionnaireError as exc:
         print(f"sharedenv questionnaire: error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else Path(args.responses).resolve().parent
-    print(format_table(scores, tests))
-    plot_acceptance(scores, out / "acceptance.png")
-    if any(s.adhoc is not None for s in scores.values()):
-        plot_adhoc(scores, out / "adhoc.png")
-    doc = {"conditions": {c: s.summary() for c, s in scores.items()},
-           "tests": {"compared": pair if tests else None, **{k: t.as_dict() for k, t in tests.items()}}}
-    write_atomic(out / "questionnaire.json", json.dumps(doc, sort_keys=True, indent=2) + "\n")
+    print(format_table(written["scores"], written["tests"]))
     print(f"\nwrote {out / 'acceptance.png'} and {out / 'questionnaire.json'}")
     return 0
 

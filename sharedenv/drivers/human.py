@@ -27,7 +27,7 @@ import dataclasses
 import json
 import time
 import zipfile
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -41,7 +41,7 @@ from sharedenv.validation import ConfigError, check_fields, positive, ranged
 
 __all__ = [
     "KeyboardMapping", "KeyboardDriver", "JoystickMapping", "JoystickDriver", "RealTimePacer", "SessionLog",
-    "INFO_KEYS", "run_session", "session_kpis",
+    "INFO_KEYS", "LATE_FRACTION", "frame_timing", "run_session", "session_kpis", "format_kpis",
 ]
 
 INFO_KEYS = ("authority", "torque_mpc", "torque_motor", "torque_driver", "steering_angle", "e_y", "ttc",
@@ -272,12 +272,15 @@ class RealTimePacer:
         self._sleep = sleep
         self.overruns = 0
         self.ticks = 0
+        self.tick_times = []
         self._next: float | None = None
 
     def start(self) -> None:
         """(Re)start the schedule at the current time."""
-        self._next = self._clock() + self.period
+        now = self._clock()
+        self._next = now + self.period
         self.ticks = 0
+        self.tick_times: list[float] = [now]
 
     def wait(self) -> float:
         """Sleep until the next tick; returns the time slept [s] (0 when late)."""
@@ -296,7 +299,35 @@ class RealTimePacer:
         else:
             self._next += self.period
         self.ticks += 1
+        self.tick_times.append(self._clock())
         return slept
+
+    def statistics(self) -> dict[str, float | int]:
+        """Frame timing of the ticks since :meth:`start`: see :func:`frame_timing`."""
+        return frame_timing(self.tick_times, self.period)
+
+
+LATE_FRACTION = 0.5
+"""A frame is late when it comes more than this fraction of a period after its due time [-]."""
+
+
+def frame_timing(times: Sequence[float], period: float) -> dict[str, float | int]:
+    """Statistics of the tick times of a real-time loop (wall clock [s]).
+
+    Returns frames (ticks), mean_period_ms, jitter_ms (standard deviation of the tick intervals, the
+    control-rate jitter), p95_period_ms and max_period_ms, late_frames (intervals > (1 + LATE_FRACTION) ·
+    period) and late_fraction; the interval statistics are NaN with fewer than two ticks.
+    """
+    t = np.asarray(times, dtype=float)
+    dt = np.diff(t) if t.size > 1 else np.zeros(0)
+    late = int((dt > (1.0 + LATE_FRACTION) * period).sum())
+    nan = float("nan")
+    return {"frames": int(t.size), "period_ms": 1e3 * period,
+            "mean_period_ms": float(1e3 * dt.mean()) if dt.size else nan,
+            "jitter_ms": float(1e3 * dt.std()) if dt.size else nan,
+            "p95_period_ms": float(1e3 * np.percentile(dt, 95)) if dt.size else nan,
+            "max_period_ms": float(1e3 * dt.max()) if dt.size else nan,
+            "late_frames": late, "late_fraction": late / dt.size if dt.size else 0.0}
 
 
 # ---------------------------------------------------------------------------------------------- session log
@@ -401,41 +432,68 @@ class SessionLog:
 
 # ---------------------------------------------------------------------------------------------- session loop
 def run_session(env: Any, driver: Any, pacer: RealTimePacer | None = None, max_steps: int | None = None,
-                seed: int | None = None, log: SessionLog | None = None) -> SessionLog:
+                seed: int | None = None, log: SessionLog | None = None, view: Any = None,
+                feedback: Any = None) -> SessionLog:
     """Drive one episode with a (human) driver, paced in real time; pause freezes the env.
 
     The driver's ``paused`` / ``quit_requested`` attributes (if any) are honoured after each ``predict``.
-    Returns the session log with the env's episode log attached (``env.unwrapped.episode_log``, if present).
+    ``view`` (optional): an object with ``draw(env, info, paused)`` called after every step and while paused
+    (e.g. :class:`sharedenv.envs.view.DriverView`). ``feedback`` (optional): an object with ``update(torque)``
+    [N·m] and ``stop()`` (e.g. :class:`sharedenv.drivers.forcefeedback.ForceFeedback`): it gets the EPS motor
+    torque ``info["torque_motor"]`` after every step (0 while paused) and is stopped when the episode ends,
+    on ESC and on any exception.
+    Returns the session log with the env's episode log attached (``env.unwrapped.episode_log``, if present);
+    ``meta`` gains steps, seed, overruns, ``completed`` (the episode ended or reached ``max_steps``, not
+    stopped by the driver) and ``frame_timing`` (:func:`frame_timing` of the pacer's ticks, with a pacer).
     """
     log = SessionLog() if log is None else log
-    obs, _ = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
     driver.reset(seed)
     if pacer is not None:
         pacer.start()
     steps = 0
     t = 0.0
     dt = getattr(driver, "dt", 0.05)
-    while max_steps is None or steps < max_steps:
-        action, _ = driver.predict(obs)
-        if getattr(driver, "quit_requested", False):
-            break
-        if getattr(driver, "paused", False):
-            if getattr(env, "render_mode", None) == "human":
-                env.render()
-        else:
-            obs, _, terminated, truncated, info = env.step(action)
-            steps += 1
-            t += dt
-            a = np.asarray(action, dtype=np.float64).reshape(-1)
-            log.record(t, float(a[0]), obs, info, pedal=float(a[1]) if a.size > 1 else 0.0)
-            if terminated or truncated:
+    completed = False
+    try:
+        while True:
+            if max_steps is not None and steps >= max_steps:
+                completed = True
                 break
+            action, _ = driver.predict(obs)
+            if getattr(driver, "quit_requested", False):
+                break
+            paused = bool(getattr(driver, "paused", False))
+            if paused:
+                if feedback is not None:
+                    feedback.update(0.0)
+                if getattr(env, "render_mode", None) == "human":
+                    env.render()
+            else:
+                obs, _, terminated, truncated, info = env.step(action)
+                steps += 1
+                t += dt
+                a = np.asarray(action, dtype=np.float64).reshape(-1)
+                log.record(t, float(a[0]), obs, info, pedal=float(a[1]) if a.size > 1 else 0.0)
+                if feedback is not None:
+                    feedback.update(float(info.get("torque_motor", 0.0)))
+                if terminated or truncated:
+                    completed = True
+            if view is not None:
+                view.draw(env, info, paused)
+            if completed:
+                break
+            if pacer is not None:
+                pacer.wait()
+    finally:
+        if feedback is not None:
+            feedback.stop()
+        episode = getattr(env.unwrapped, "episode_log", None)
+        if isinstance(episode, EpisodeLog):
+            log.episode = episode
+        log.meta.update(steps=steps, seed=seed, overruns=pacer.overruns if pacer else 0, completed=completed)
         if pacer is not None:
-            pacer.wait()
-    episode = getattr(env.unwrapped, "episode_log", None)
-    if isinstance(episode, EpisodeLog):
-        log.episode = episode
-    log.meta.update(steps=steps, seed=seed, overruns=pacer.overruns if pacer else 0)
+            log.meta["frame_timing"] = pacer.statistics()
     return log
 
 
@@ -451,15 +509,46 @@ def session_kpis(log: SessionLog) -> dict[str, Any] | None:
     return kpis.as_dict() if hasattr(kpis, "as_dict") else dict(vars(kpis))
 
 
-def _print_kpis(log: SessionLog) -> None:
-    kpis = session_kpis(log)
+def format_kpis(kpis: Mapping[str, Any] | None, steps: int = 0) -> list[str]:
+    """The session's KPIs as lines for people (units, outcomes in words, crashes explained).
+
+    ``crashes`` (Tables 3-4) counts crashes *inside* the use case's events (a correction of the lane position,
+    an evasion around the motorcycle); a collision outside every event (e.g. with the truck ahead) ends the
+    episode (``crashed``) but is no event crash, and the lines say so.
+    """
     if kpis is None:
-        print(f"session: {len(log)} steps (no episode log / KPI module)")
-        return
-    print(f"session KPIs ({len(log)} steps):")
-    for key, value in kpis.items():
-        if key == "events":
-            outcomes = [e.get("outcome") for e in value] if isinstance(value, list) else value
-            print(f"  {'events':24s} {len(value)}: {outcomes}")
+        return [f"{steps} steps (no episode log)"]
+
+    def num(key: str, fmt: str, unit: str) -> str:
+        v = kpis.get(key)
+        return "-" if v is None else f"{format(float(v), fmt)} {unit}".rstrip()
+
+    events = kpis.get("events") or []
+    outcomes: dict[str, int] = {}
+    for e in events:
+        outcome = "crash" if e.get("crash") else "near miss" if e.get("near_miss") else \
+            "off road" if e.get("off_road") else "safe"
+        outcomes[outcome] = outcomes.get(outcome, 0) + 1
+    counts = kpis.get("counts") or {}
+    lines = [f"duration {num('duration', '.1f', 's')} ({kpis.get('steps', steps)} steps)",
+             f"events {len(events)}" + (": " + ", ".join(f"{n} {o}" for o, n in outcomes.items())
+                                         if outcomes else " (the critical situation did not occur)")]
+    if kpis.get("crashed"):
+        if counts.get("crashes", 0):
+            lines.append("the episode ended in a crash during an event (counted in 'crashes')")
         else:
-            print(f"  {key:24s} {value}")
+            lines.append("the episode ended in a collision outside every event (e.g. with the truck ahead): "
+                         "not counted in 'crashes', which counts crashes during events")
+    if kpis.get("road_departure"):
+        lines.append("the car left the paved road (road departure)")
+    lines += [f"driver effort (RMS torque) {num('driver_effort', '.2f', 'N·m')}",
+              f"conflict time (driver against motor) {num('conflict_time', '.1f', 's')}",
+              f"authority lambda mean {num('authority_mean', '.1f', 'N·m')}, max {num('authority_max', '.1f', 'N·m')}",
+              f"smallest time to lane crossing {num('tlc_min', '.2f', 's')}"]
+    return lines
+
+
+def _print_kpis(log: SessionLog) -> None:
+    print(f"session ({len(log)} steps):")
+    for line in format_kpis(session_kpis(log), len(log)):
+        print(f"  {line}")

@@ -501,6 +501,13 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
         if self._renderer is None:
             self._renderer = Renderer(self.world.road, self.render_mode)
+        return self._renderer.render(*self.view_state())
+
+    def view_state(self) -> tuple[World, tuple[float, float, float], dict[str, Any]]:
+        """What a view draws: the world, the ego's pose (x [m], y [m], heading [rad]) and the overlay values
+        (authority, torques [N·m], TTC [s], DTC [m], mode, speed [m/s], visibility [m], t [s])."""
+        if self.world is None:
+            raise gym.error.ResetNeeded("call reset() before view_state()")
         st = self.plant.state
         overlay = {
             "authority": self._authority, "torque_mpc": self._torque_mpc,
@@ -508,7 +515,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             "ttc": self.world.ttc, "dtc": self.world.dtc, "mode": self._mode,
             "speed": float(st[IVX]), "visibility": self.episode_spec.visibility, "t": self._t,
         }
-        return self._renderer.render(self.world, (float(st[IX]), float(st[IY]), float(st[IPSI])), overlay)
+        return self.world, (float(st[IX]), float(st[IY]), float(st[IPSI])), overlay
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -52,8 +53,9 @@ from sharedenv.study.stats import TestResult, paired_wilcoxon, with_holm
 
 __all__ = [
     "VDL_ITEMS", "VDL_MIRRORED", "USEFULNESS_ITEMS", "SATISFYING_ITEMS", "ADHOC_ITEMS",
-    "QuestionnaireError", "Response", "ConditionScores", "read_responses", "code_vdl", "score_vdl",
-    "cronbach_alpha", "score", "compare", "plot_acceptance", "plot_adhoc",
+    "VDL_ADJECTIVES", "CSV_COLUMNS", "QuestionnaireError", "Response", "ConditionScores", "read_responses",
+    "append_response", "code_vdl", "score_vdl",
+    "cronbach_alpha", "score", "compare", "plot_acceptance", "plot_adhoc", "write_questionnaire_report",
 ]
 
 VDL_ITEMS = 9
@@ -66,7 +68,15 @@ ADHOC_ITEMS: dict[str, str] = {
     "adhoc3": "appropriateness of the intervention",
     "adhoc4": "steering-wheel force interaction",
 }
+VDL_ADJECTIVES: tuple[tuple[str, str], ...] = (
+    ("useful", "useless"), ("pleasant", "unpleasant"), ("bad", "good"), ("nice", "annoying"),
+    ("effective", "superfluous"), ("irritating", "likeable"), ("assisting", "worthless"),
+    ("undesirable", "desirable"), ("raising alertness", "sleep-inducing"),
+)
+"""The nine adjective pairs (left, right) in the order of the form; box 1 is next to the left adjective."""
 _VDL_COLS = tuple(f"vdl{i}" for i in range(1, VDL_ITEMS + 1))
+CSV_COLUMNS: tuple[str, ...] = ("participant", "condition", *_VDL_COLS, *ADHOC_ITEMS)
+"""Header of the responses CSV that :func:`append_response` writes."""
 
 
 class QuestionnaireError(ValueError):
@@ -146,6 +156,32 @@ def read_responses(path: str | Path) -> list[Response]:
     if not out:
         raise QuestionnaireError(f"{name}: no data rows")
     return out
+
+
+def append_response(path: str | Path, response: Response) -> None:
+    """Append one answer sheet (Van der Laan and ad-hoc items) to a responses CSV (header :data:`CSV_COLUMNS`
+    written when the file is new).
+
+    The file is rewritten atomically with the new row, so an interruption leaves either the old or the new
+    file; :func:`read_responses` reads it back (and rejects a second row of the same participant × condition).
+    """
+    from sharedenv.files import write_atomic
+
+    if len(response.vdl) != VDL_ITEMS or not all(isinstance(v, int) and 1 <= v <= 5 for v in response.vdl):
+        raise QuestionnaireError(f"{path}: Van der Laan answers {response.vdl!r}; expected {VDL_ITEMS} "
+                                 "integers 1-5")
+    if response.adhoc is None or len(response.adhoc) != len(ADHOC_ITEMS) or not all(
+            isinstance(v, int) and 1 <= v <= 9 for v in response.adhoc):
+        raise QuestionnaireError(f"{path}: ad-hoc answers {response.adhoc!r}; expected {len(ADHOC_ITEMS)} "
+                                 "integers 1-9")
+    path = Path(path)
+    text = path.read_text(encoding="utf-8") if path.is_file() else ",".join(CSV_COLUMNS) + "\n"
+    if not text.endswith("\n"):
+        text += "\n"
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow([response.participant, response.condition,
+                                                   *map(str, response.vdl), *map(str, response.adhoc)])
+    write_atomic(path, text + buf.getvalue())
 
 
 def code_vdl(vdl: Sequence[int]) -> np.ndarray:
@@ -327,3 +363,31 @@ def format_table(scores: dict[str, ConditionScores], tests: dict[str, TestResult
             lines.append(f"{name:<16}{t.n:>4}{_fmt(t.p_value, 4):>9}{_fmt(t.p_holm, 4):>9}"
                          f"{_fmt(t.effect_size):>8}  {t.note}")
     return "\n".join(lines)
+
+
+def write_questionnaire_report(responses: Sequence[Response], out: str | Path,
+                               pair: Sequence[str] | None = None) -> dict[str, Any]:
+    """Score, test (``pair``: the two conditions compared, default the first two) and write acceptance.png,
+    adhoc.png (when there are ad-hoc answers) and questionnaire.json into ``out``.
+
+    Returns {"scores", "tests", "pair", "paths"}.
+    """
+    import json
+
+    from sharedenv.files import write_atomic
+
+    scores = score(responses)
+    conds = list(scores)
+    pair = list(pair) if pair else conds[:2]
+    if len(pair) != 2:
+        raise QuestionnaireError(f"conditions to compare: expected two names A,B; got {pair!r}")
+    tests = compare(responses, pair[0], pair[1]) if len(conds) >= 2 else {}
+    out = Path(out)
+    paths = {"acceptance": plot_acceptance(scores, out / "acceptance.png")}
+    if any(s.adhoc is not None for s in scores.values()):
+        paths["adhoc"] = plot_adhoc(scores, out / "adhoc.png")
+    doc = {"conditions": {c: s.summary() for c, s in scores.items()},
+           "tests": {"compared": pair if tests else None, **{k: t.as_dict() for k, t in tests.items()}}}
+    paths["questionnaire"] = out / "questionnaire.json"
+    write_atomic(paths["questionnaire"], json.dumps(doc, sort_keys=True, indent=2) + "\n")
+    return {"scores": scores, "tests": tests, "pair": pair, "paths": paths}
