@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sharedenv.cli.sweep", "run a grid of studies (arbitration variants × populations × scenarios)"),
     "trace": ("sharedenv.cli.trace", "run one episode and draw its time traces (Figs. 8/9)"),
     "play": ("sharedenv.cli.play", "drive a scenario yourself in real time (keyboard, gamepad, wheel)"),
+    "experiment": ("sharedenv.cli.experiment", "run participants through a protocol (conditions, questionnaires)"),
     "train": ("sharedenv.cli.train", "train an RL surrogate driver (stable-baselines3 PPO/SAC)"),
     "questionnaire": ("sharedenv.cli.questionnaire", "score Van der Laan + ad-hoc questionnaires (CSV)"),
     "bench": ("sharedenv.cli.bench", "quick speed check (steps/s, real-time factor)"),

@@ -314,7 +314,7 @@ LATE_FRACTION = 0.5
 def frame_timing(times: Sequence[float], period: float) -> dict[str, float | int]:
     """Statistics of the tick times of a real-time loop (wall clock [s]).
 
-    Returns frames (ticks), mean_period_ms, jitter_ms (standard deviation of the tick intervals, the
+    Returns frames (tick intervals), period_ms (the nominal period), mean_period_ms, jitter_ms (standard deviation of the tick intervals, the
     control-rate jitter), p95_period_ms and max_period_ms, late_frames (intervals > (1 + LATE_FRACTION) ·
     period) and late_fraction; the interval statistics are NaN with fewer than two ticks.
     """
@@ -322,7 +322,7 @@ def frame_timing(times: Sequence[float], period: float) -> dict[str, float | int
     dt = np.diff(t) if t.size > 1 else np.zeros(0)
     late = int((dt > (1.0 + LATE_FRACTION) * period).sum())
     nan = float("nan")
-    return {"frames": int(t.size), "period_ms": 1e3 * period,
+    return {"frames": int(dt.size), "period_ms": 1e3 * period,
             "mean_period_ms": float(1e3 * dt.mean()) if dt.size else nan,
             "jitter_ms": float(1e3 * dt.std()) if dt.size else nan,
             "p95_period_ms": float(1e3 * np.percentile(dt, 95)) if dt.size else nan,

@@ -119,12 +119,17 @@ class Screens:
         return None
 
     # ---------------------------------------------------------------- screens
-    def message(self, title: str, text: str, min_duration: float = 0.0) -> bool | None:
-        """Show a message until confirmed (not before ``min_duration`` seconds); True, or None on ESC."""
+    def message(self, title: str, text: str, min_duration: float = 0.0, timeout: float | None = None
+                ) -> bool | None:
+        """Show a message until confirmed (not before ``min_duration`` seconds) or ``timeout`` seconds have
+        passed; True, or None on ESC."""
         start = self._clock()
         lines = wrap(text, 60)
         while True:
-            left = min_duration - (self._clock() - start)
+            elapsed = self._clock() - start
+            if timeout is not None and elapsed >= timeout:
+                return True
+            left = min_duration - elapsed
             footer = (f"please wait {math.ceil(left):d} s" if left > 0 else
                       "ENTER or button A: continue      ESC: stop the session (it can be resumed)")
             self._page(title, lines, footer)

@@ -179,14 +179,14 @@ class DriverView:
     """Draws the driver's view of a world; ``draw(env, info, paused)`` is the session loop's hook.
 
     Args:
-        road: the road.
+        road: the road (None: the drawn world's road, taken at the first frame).
         view: "chase", "first-person" or "top-down".
         size: frame size (width, height) [px].
         window: a :class:`Window` to show the frames in (None: frames are only returned, "rgb_array").
         legend: show the key legend.
     """
 
-    def __init__(self, road: TwoWayRoad, view: str = "chase", size: tuple[int, int] = (1280, 720),
+    def __init__(self, road: TwoWayRoad | None = None, view: str = "chase", size: tuple[int, int] = (1280, 720),
                  window: Window | None = None, legend: bool = True) -> None:
         if view not in VIEWS:
             raise ValueError(f"view = {view!r}; allowed one of {VIEWS}")
@@ -216,6 +216,9 @@ class DriverView:
         """One frame: scene, dashboard, legend, banners. Returns (H, W, 3) uint8 without a window."""
         overlay = dict(overlay or {})
         surf = self.surface
+        if self.road is None or self.road is not world.road:
+            self.road = world.road
+            self.close()
         if self.view == "top-down":
             self._top_down(world, pose, overlay)
         else:
@@ -253,6 +256,7 @@ class DriverView:
         surf.fill(_blend(COLORS["grass"], float(fog_factor(DRAW_DISTANCE, visibility))), (0, horizon, w, h))
         cpose = cam.place(pose)
         road = self.road
+        assert road is not None
         lw, sw = road.lane_width, road.config.shoulder_width
         s_cam = float(world.ego.s) - cam.back
         # strips from far to near (painter's order); geometric spacing: ~0.5 m near, ~20 m at 600 m

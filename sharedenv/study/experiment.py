@@ -461,6 +461,8 @@ def experiment_report(session: Session, out: str | Path | None = None, condition
     from sharedenv.study.run import run_study
 
     p = session.protocol
+    if not any(session.recordings.glob("*/*.episode.npz")):
+        raise ConfigError(f"{session.recordings}: no recorded drive yet; nothing to report")
     out = Path(out) if out is not None else session.root / "report"
     config = StudyConfig(use_case=p.use_case, drivers=str(session.recordings), conditions=tuple(conditions or
                          p.conditions), out=str(out), scenario=p.scenario, overrides=p.overrides,

@@ -316,12 +316,15 @@ def test_play_command_runs_the_env_headless_and_saves_a_loadable_session(tmp_pat
     from sharedenv.cli.main import main
 
     out = tmp_path / "session.npz"
-    assert main(["play", "evasive", "--max-steps", "6", "--seed", "2", "--out", str(out)]) == 0
+    assert main(["play", "evasive", "--max-steps", "6", "--seed", "2", "--out", str(out), "--end-screen", "0.1",
+                 "--size", "480x270"]) == 0
     log = SessionLog.load(out)
     assert len(log) == 6 and log.meta["env_id"] == "sharedenv/Evasive-v1" and log.meta["seed"] == 2
     assert log.episode is not None and len(log.episode) == 6
     assert np.array_equal(log.episode["action"], np.array(log.action))
-    assert "session KPIs (6 steps)" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "session (6 steps)" in text and "frame timing: " in text
+    assert log.meta["completed"] is True and log.meta["frame_timing"]["frames"] == 6
 
 
 def test_play_command_reports_bad_arguments_with_exit_code_2(capsys):

@@ -437,7 +437,7 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["trace", "corrective", "--driver", "D99", "--seed", "0"], "--driver: 'D99'"),
     (["trace", "corrective", "--driver", "D1", "--seed", "0", "--arbitration", "nope"], "'nope'"),
     (["play"], "required: use_case"),
-    (["play", "corrective", "--device", "wheel"], "--device: invalid choice: 'wheel'"),
+    (["play", "corrective", "--device", "pedalboard"], "--device: invalid choice: 'pedalboard'"),
     (["play", "corrective", "--seed", "x"], "--seed"),
     (["play", "corrective", "--seed", "-1"], "--seed"),
     (["play", "corrective", "--max-steps", "-3"], "--max-steps"),
