@@ -12,7 +12,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet -c constraints.txt torch==2.13.0
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[rl,ray,dev]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[rl,ray,dev,human]"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -205,7 +205,7 @@ def _play(args: argparse.Namespace) -> int:
                     view=view, feedback=devices.feedback())
         from sharedenv.envs.view import crash_explanation
 
-        explanation = crash_explanation(env.unwrapped.world)
+        explanation = crash_explanation(getattr(env.unwrapped, "world", None))
         lines = ([explanation, ""] if explanation else []) + format_kpis(session_kpis(log), len(log))
         if args.end_screen > 0:
             Screens(devices.window.canvas, devices.window.present).message("End of the drive", "\n".join(lines),

@@ -272,7 +272,7 @@ class RealTimePacer:
         self._sleep = sleep
         self.overruns = 0
         self.ticks = 0
-        self.tick_times = []
+        self.tick_times: list[float] = []
         self._next: float | None = None
 
     def start(self) -> None:
@@ -280,7 +280,7 @@ class RealTimePacer:
         now = self._clock()
         self._next = now + self.period
         self.ticks = 0
-        self.tick_times: list[float] = [now]
+        self.tick_times = [now]
 
     def wait(self) -> float:
         """Sleep until the next tick; returns the time slept [s] (0 when late)."""
@@ -314,9 +314,10 @@ LATE_FRACTION = 0.5
 def frame_timing(times: Sequence[float], period: float) -> dict[str, float | int]:
     """Statistics of the tick times of a real-time loop (wall clock [s]).
 
-    Returns frames (tick intervals), period_ms (the nominal period), mean_period_ms, jitter_ms (standard deviation of the tick intervals, the
-    control-rate jitter), p95_period_ms and max_period_ms, late_frames (intervals > (1 + LATE_FRACTION) ·
-    period) and late_fraction; the interval statistics are NaN with fewer than two ticks.
+    Returns frames (tick intervals), period_ms (the nominal period), mean_period_ms, jitter_ms (standard
+    deviation of the tick intervals: the control-rate jitter), p95_period_ms and max_period_ms [ms],
+    late_frames (intervals > (1 + LATE_FRACTION) · period) and late_fraction; the interval statistics are NaN
+    with fewer than two ticks.
     """
     t = np.asarray(times, dtype=float)
     dt = np.diff(t) if t.size > 1 else np.zeros(0)

@@ -92,7 +92,7 @@ class WheelCalibration:
         return from_mapping(cls, data, where=str(path))
 
 
-def calibrate(device: WheelDevice, wait: Callable[[str], None], lock_deg: float = 900.0, axis: int = ABS_X
+def calibrate(device: WheelDevice, wait: Callable[[str], Any], lock_deg: float = 900.0, axis: int = ABS_X
               ) -> WheelCalibration:
     """The calibration step: ``wait(prompt)`` returns once the participant / experimenter holds the wheel as
     asked (centre, full left, full right); the raw axis is read after each."""

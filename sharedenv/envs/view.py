@@ -238,10 +238,14 @@ class DriverView:
         return np.frombuffer(data, dtype=np.uint8).reshape(self.size[1], self.size[0], 3).copy()
 
     # ---------------------------------------------------------------- scene
+    def _road(self) -> TwoWayRoad:
+        assert self.road is not None, "render() sets the road"
+        return self.road
+
     def _top_down(self, world: Any, pose: tuple[float, float, float], overlay: dict[str, Any]) -> None:
         w, h = self.size
         if self._top is None:
-            self._top = Renderer(self.road, "rgb_array", width=w, height=h, scaling=w / 160.0, ego_height=0.55)
+            self._top = Renderer(self._road(), "rgb_array", width=w, height=h, scaling=w / 160.0, ego_height=0.55)
         frame = self._top.render(world, pose, overlay)
         assert frame is not None
         self.surface.blit(self.pg.image.frombuffer(frame.tobytes(), (w, h), "RGB"), (0, 0))
@@ -255,8 +259,7 @@ class DriverView:
         surf.fill(_blend(SKY, float(fog_factor(DRAW_DISTANCE, visibility))), (0, 0, w, max(0, horizon + 1)))
         surf.fill(_blend(COLORS["grass"], float(fog_factor(DRAW_DISTANCE, visibility))), (0, horizon, w, h))
         cpose = cam.place(pose)
-        road = self.road
-        assert road is not None
+        road = self._road()
         lw, sw = road.lane_width, road.config.shoulder_width
         s_cam = float(world.ego.s) - cam.back
         # strips from far to near (painter's order); geometric spacing: ~0.5 m near, ~20 m at 600 m
@@ -270,7 +273,7 @@ class DriverView:
         xy, depth = self._road_points(cpose, ss, offsets)
         pts = {l: xy[j] for j, l in enumerate(offsets)}
         near_ok = depth.min(axis=0) >= 0.3
-        k_fog = fog_factor(dist, visibility)
+        k_fog = np.asarray(fog_factor(dist, visibility))
         for i in range(len(ss) - 2, -1, -1):
             if not (near_ok[i] and near_ok[i + 1]):
                 continue
@@ -291,7 +294,8 @@ class DriverView:
         """Road points (s, l) for every l in ``offsets`` and s in ``ss`` on the screen: (L, S, 2) [px] and
         depths (L, S) [m]; the centre line is evaluated once per s, the offsets along its normal (exact on
         lines and arcs)."""
-        centre = np.array([self.road.to_world(float(s), 0.0) for s in ss])
+        road = self._road()
+        centre = np.array([road.to_world(float(s), 0.0) for s in ss])
         nx, ny = -np.sin(centre[:, 2]), np.cos(centre[:, 2])
         ls = np.asarray(offsets, dtype=float)[:, None]
         xyz = np.stack([centre[:, 0] + ls * nx, centre[:, 1] + ls * ny, np.full((len(ls), len(ss)), z)], axis=2)
@@ -304,7 +308,7 @@ class DriverView:
 
     def _dashes(self, cpose: tuple[float, float, float], s_cam: float, visibility: float) -> None:
         """The dashed centre line: 3 m stripes every 4.33 m (as the top-down view), up to 250 m."""
-        cam, road = self.camera, self.road
+        cam, road = self.camera, self._road()
         assert cam is not None
         l0 = 0.5 * road.lane_width
         spacing, stripe = 4.33, 3.0
@@ -328,7 +332,7 @@ class DriverView:
         assert cam is not None
         boxes = []
         for u in world.users:
-            x, y, hd = self.road.to_world(u.s, u.l)
+            x, y, hd = self._road().to_world(u.s, u.l)
             hd += math.atan2(u.vl, u.direction * u.speed) if u.speed > 0.0 else (0.0 if u.direction > 0 else math.pi)
             color = COLORS.get(u.kind, COLORS["car"])
             boxes.append((x, y, hd, u.length, u.width, _HEIGHTS.get(u.kind, 1.5), color))

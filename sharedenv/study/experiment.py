@@ -49,7 +49,8 @@ import json
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol as _Protocol
+from typing import Any
+from typing import Protocol as _Protocol
 
 from sharedenv.config import ACTION_MODES, ConfigError, from_mapping
 from sharedenv.files import write_atomic

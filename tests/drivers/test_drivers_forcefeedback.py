@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from sharedenv.observation import OBS_SIZE
 from sharedenv.drivers.forcefeedback import DIRECTION_LEFT, LEVEL_MAX, FfbConfig, ForceFeedback
 from sharedenv.drivers.human import RealTimePacer, run_session
 from sharedenv.drivers.wheel import BTN_DEFAULTS, WheelCalibration, WheelDriver, calibrate
+from sharedenv.observation import OBS_SIZE
 from sharedenv.validation import ConfigError
 
 evdev = pytest.importorskip("evdev")

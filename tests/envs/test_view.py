@@ -16,7 +16,6 @@ from sharedenv.envs.view import (  # noqa: E402
     FOG_RGB,
     DriverView,
     Window,
-    _blend,
     crash_explanation,
     fog_factor,
 )

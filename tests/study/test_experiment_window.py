@@ -68,7 +68,8 @@ def test_experiment_command_plan_status_and_errors(tmp_path, capsys) -> None:
     proto.write_text('use_case = "evasive"\ncounterbalance = "abba"\nevents = 2\n')
     assert main(["experiment", str(proto), "--plan", "4"]) == 0
     out = capsys.readouterr().out.splitlines()
-    abba, baab = "baseline(1) -> shared(1) -> shared(1) -> baseline(1)", "shared(1) -> baseline(1) -> baseline(1) -> shared(1)"
+    abba = "baseline(1) -> shared(1) -> shared(1) -> baseline(1)"
+    baab = "shared(1) -> baseline(1) -> baseline(1) -> shared(1)"
     assert out == [f"P01: {abba}", f"P02: {baab}", f"P03: {abba}", f"P04: {baab}"]
     assert main(["experiment", str(proto), "--status", "--out", str(tmp_path / "none")]) == 2
     assert "not a session folder" in capsys.readouterr().err
