@@ -60,6 +60,8 @@ def add_device_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ffb-gain", type=float, default=1.0, help="simulated -> wheel torque factor [-]")
     p.add_argument("--ffb-clamp", type=float, default=2.0, help="largest wheel torque [N·m] (safety clamp)")
     p.add_argument("--ffb-spring", type=float, default=0.1, help="centring spring, fraction of the maximum [-]")
+    p.add_argument("--ffb-invert", action="store_true",
+                   help="flip the force direction (check it: docs/experiments.md)")
     p.add_argument("--view", choices=("chase", "first-person", "top-down"), default="chase")
     p.add_argument("--fullscreen", action="store_true", help="start in full screen (F11 toggles)")
     p.add_argument("--size", type=_size, default=(1280, 720), metavar="WxH", help="window size (default 1280x720)")
@@ -79,12 +81,21 @@ class Devices:
         self.pg = _pygame()
         self.killed = False
         self._wheel: Any = None
+        self.ffb_config: Any = None
+        if args.ffb:
+            from sharedenv.drivers.forcefeedback import FfbConfig
+
+            self.ffb_config = FfbConfig(full_scale=args.ffb_full_scale, gain=args.ffb_gain, clamp=args.ffb_clamp,
+                                        spring=args.ffb_spring, invert=args.ffb_invert)
         if args.device == "wheel" or args.ffb:
             if not args.wheel:
                 raise RuntimeError("--device wheel and --ffb need --wheel PATH (the evdev device)")
-            from sharedenv.drivers.forcefeedback import open_device
+            from sharedenv.drivers.forcefeedback import evdev_module, open_device
 
             self._wheel = open_device(args.wheel)
+            if args.ffb and evdev_module().ecodes.EV_FF not in self._wheel.capabilities():
+                raise RuntimeError(f"{args.wheel}: the device has no force feedback (no EV_FF); see "
+                                   "docs/experiments.md")
         self.window = Window(args.size, fullscreen=args.fullscreen)
         self.calibration = self._calibration() if self._wheel is not None else None
         self._ffb: Any = None
@@ -134,11 +145,9 @@ class Devices:
         """The force feedback of one drive (None without --ffb or after the kill switch); K kills it."""
         if not self.args.ffb or self.killed:
             return None
-        from sharedenv.drivers.forcefeedback import FfbConfig, ForceFeedback
+        from sharedenv.drivers.forcefeedback import ForceFeedback
 
-        a = self.args
-        cfg = FfbConfig(full_scale=a.ffb_full_scale, gain=a.ffb_gain, clamp=a.ffb_clamp, spring=a.ffb_spring)
-        self._ffb = ForceFeedback(self._wheel, cfg)
+        self._ffb = ForceFeedback(self._wheel, self.ffb_config)
         return _KillKey(self._ffb, self)
 
     def kill(self) -> None:
