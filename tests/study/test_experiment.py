@@ -68,28 +68,21 @@ def test_plan_has_practice_events_questionnaires_breaks_and_common_seeds() -> No
     assert "System B" in steps[4].text and "30 s" in next(s.text for s in steps if s.kind == "break")
 
 
-def test_protocol_file_errors_name_file_and_field(tmp_path) -> None:
+@pytest.mark.parametrize(("text", "field"), [
+    ('events = 0', "events"),
+    ('counterbalance = "random"', "counterbalance"),
+    ('conditions = ["baseline", "nonsense"]', "conditions.*nonsense"),
+    ('counterbalance = "abba"\nevents = 3', "events"),
+    ('bogus = 1', "bogus"),
+    ('[instructions]\nwelcom = "x"', "welcom"),
+    ('use_case = "evasive"\nscenario = "corrective"', "scenario"),
+    ('labels = ["A", "A"]', "labels"),
+    ('break_s = -5.0', "break_s"),
+])
+def test_protocol_file_errors_name_file_and_field(tmp_path, text: str, field: str) -> None:
     path = tmp_path / "p.toml"
-    path.write_text('use_case = "corrective"\nevents = 0\n')
-    with pytest.raises(ConfigError, match=r"p\.toml.*events"):
-        load_protocol(path)
-    path.write_text('use_case = "corrective"\ncounterbalance = "random"\n')
-    with pytest.raises(ConfigError, match=r"p\.toml.*counterbalance"):
-        load_protocol(path)
-    path.write_text('use_case = "corrective"\nconditions = ["baseline", "nonsense"]\n')
-    with pytest.raises(ConfigError, match=r"p\.toml.*conditions.*nonsense"):
-        load_protocol(path)
-    path.write_text('use_case = "corrective"\ncounterbalance = "abba"\nevents = 3\n')
-    with pytest.raises(ConfigError, match=r"p\.toml.*events"):
-        load_protocol(path)
-    path.write_text('use_case = "corrective"\nbogus = 1\n')
-    with pytest.raises(ConfigError, match=r"p\.toml.*bogus"):
-        load_protocol(path)
-    path.write_text('use_case = "corrective"\n[instructions]\nwelcom = "x"\n')
-    with pytest.raises(ConfigError, match=r"p\.toml.*welcom"):
-        load_protocol(path)
-    path.write_text('use_case = "evasive"\nscenario = "corrective"\n')
-    with pytest.raises(ConfigError, match=r"p\.toml.*scenario"):
+    path.write_text(text + "\n")
+    with pytest.raises(ConfigError, match=rf"p\.toml.*{field}"):
         load_protocol(path)
 
 
