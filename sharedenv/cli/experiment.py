@@ -121,6 +121,9 @@ def _run(args: argparse.Namespace) -> int:
         complete = run_participant(session, pid, ui)
     except KeyboardInterrupt:
         complete = False
+    except (ConfigError, QuestionnaireError, OSError) as exc:   # e.g. a hand-edited questionnaire.csv
+        print(f"sharedenv experiment: error: {exc}", file=sys.stderr)
+        return 2
     finally:
         devices.close()
     if complete:

@@ -203,6 +203,7 @@ class DriverView:
         self.camera = CAMERAS.get(view)
         self._fonts = {k: pygame.font.Font(None, px) for k, px in (("small", 22), ("big", 44), ("huge", 96))}
         self._top: Renderer | None = None
+        self._background: tuple[float, Any] | None = None
         self.surface = window.canvas if window is not None else pygame.Surface(self.size)
 
     # ---------------------------------------------------------------- session hook
@@ -219,6 +220,7 @@ class DriverView:
         if self.road is None or self.road is not world.road:
             self.road = world.road
             self.close()
+            self._background = None
         if self.view == "top-down":
             self._top_down(world, pose, overlay)
         else:
@@ -255,39 +257,67 @@ class DriverView:
         assert cam is not None
         size = self.size
         w, h = size
-        horizon = int(cam.horizon(size))
-        surf.fill(_blend(SKY, float(fog_factor(DRAW_DISTANCE, visibility))), (0, 0, w, max(0, horizon + 1)))
-        surf.fill(_blend(COLORS["grass"], float(fog_factor(DRAW_DISTANCE, visibility))), (0, horizon, w, h))
+        rows, k_rows = self._rows(visibility)
+        if self._background is None or self._background[0] != visibility:   # sky and ground: drawn once per fog
+            self._background = (visibility, pg.Surface(size))
+            horizon = int(cam.horizon(size))
+            self._background[1].fill(_blend(SKY, float(fog_factor(DRAW_DISTANCE, visibility))),
+                                     (0, 0, w, max(0, horizon + 1)))
+            self._scanlines(rows, k_rows, [(np.zeros(len(rows)), np.full(len(rows), float(w)), COLORS["grass"])],
+                            self._background[1])
+        surf.blit(self._background[1], (0, 0))
         cpose = cam.place(pose)
         road = self._road()
         lw, sw = road.lane_width, road.config.shoulder_width
         s_cam = float(world.ego.s) - cam.back
-        # strips from far to near (painter's order); geometric spacing: ~0.5 m near, ~20 m at 600 m
+        # the edges of the road bands as screen polylines (geometric spacing: 0.8 m near, ~25 m at 600 m)
         dist = np.concatenate([[0.8], 0.8 * 1.045 ** np.arange(1, 200)])
-        dist = dist[dist < DRAW_DISTANCE]
-        ss = s_cam + dist
-        bands = [(-0.5 * lw - sw - 40.0, 1.5 * lw + sw + 40.0, COLORS["grass"]),
-                 (-0.5 * lw - sw, 1.5 * lw + sw, COLORS["shoulder"]), (-0.5 * lw, 1.5 * lw, COLORS["asphalt"])]
-        lines = [-0.5 * lw, 1.5 * lw] + ([-0.5 * lw - sw, 1.5 * lw + sw] if sw > 0.0 else [])
-        offsets = sorted({b for band in bands for b in band[:2]} | {x + d for x in lines for d in (-0.075, 0.075)})
+        ss = s_cam + dist[dist < DRAW_DISTANCE]
+        bands = [(-0.5 * lw - sw, 1.5 * lw + sw, COLORS["shoulder"]), (-0.5 * lw, 1.5 * lw, COLORS["asphalt"])]
+        bands += [(x - 0.075, x + 0.075, (245, 245, 245))
+                  for x in [-0.5 * lw, 1.5 * lw] + ([-0.5 * lw - sw, 1.5 * lw + sw] if sw > 0.0 else [])]
+        offsets = sorted({b for band in bands for b in band[:2]})
         xy, depth = self._road_points(cpose, ss, offsets)
-        pts = {l: xy[j] for j, l in enumerate(offsets)}
-        near_ok = depth.min(axis=0) >= 0.3
-        k_fog = np.asarray(fog_factor(dist, visibility))
-        for i in range(len(ss) - 2, -1, -1):
-            if not (near_ok[i] and near_ok[i + 1]):
-                continue
-            k = float(k_fog[i])
-            for lo, hi, color in bands:
-                self._quad(pts[lo], pts[hi], i, _blend(color, k))
-            white = _blend((245, 245, 245), k)
-            for x in lines:
-                self._quad(pts[x - 0.075], pts[x + 0.075], i, white)
+        ok = depth.min(axis=0) >= 0.3
+        v = xy[0, ok, 1]                       # rows of the road points (all offsets share them on flat ground)
+        if v.size >= 2:
+            sel = (rows >= float(v.min())) & (rows <= float(v.max()))
+            r = rows[sel]
+            edge = {l: np.interp(r, xy[j, ok, 1][::-1], xy[j, ok, 0][::-1]) for j, l in enumerate(offsets)}
+            self._scanlines(r, k_rows[sel], [(edge[lo], edge[hi], color) for lo, hi, color in bands])
         self._dashes(cpose, s_cam, visibility)
         self._vehicles(world, pose, cpose, visibility)
         if self.view == "first-person":  # the bonnet
             pg.draw.polygon(surf, (30, 90, 20), [(0, h), (int(0.15 * w), int(0.8 * h)),
                                                   (int(0.85 * w), int(0.8 * h)), (w, h)])
+
+    def _rows(self, visibility: float) -> tuple[np.ndarray, np.ndarray]:
+        """The screen rows below the horizon and their fog shares: flat ground seen at the angle β below the
+        horizontal lies at the forward distance h/tan β."""
+        cam = self.camera
+        assert cam is not None
+        w, h = self.size
+        focal = 0.5 * w / math.tan(0.5 * cam.fov)
+        top = max(0, int(math.floor(cam.horizon(self.size))) + 1)
+        rows = np.arange(top, h, dtype=float)
+        beta = np.arctan((rows + 0.5 - 0.5 * h) / focal) + cam.pitch
+        dist = np.where(beta > 0.0, cam.height / np.tan(np.maximum(beta, 1e-6)), 1e6)
+        return rows, np.asarray(fog_factor(np.minimum(dist, 1e6), visibility))
+
+    def _scanlines(self, rows: np.ndarray, k: np.ndarray,
+                   bands: Sequence[tuple[np.ndarray, np.ndarray, tuple[int, int, int]]], target: Any = None) -> None:
+        """Fill, row by row, each band between its left and right screen x (in order), fogged by k per row."""
+        w = self.size[0]
+        fill = (target if target is not None else self.surface).fill
+        fog = np.array(FOG_RGB, dtype=float)
+        for lo, hi, color in bands:
+            c = np.array(color, dtype=float)
+            colors = np.rint(c + (fog - c) * k[:, None]).astype(int).tolist()
+            x0 = np.clip(np.minimum(lo, hi), 0, w).astype(int).tolist()
+            x1 = np.clip(np.maximum(lo, hi) + 1, 0, w).astype(int).tolist()
+            for row, a, b, col in zip(rows.astype(int).tolist(), x0, x1, colors, strict=True):
+                if b > a:
+                    fill(col, (a, row, b - a, 1))
 
     def _road_points(self, cpose: tuple[float, float, float], ss: np.ndarray, offsets: Sequence[float],
                      z: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -301,10 +331,6 @@ class DriverView:
         xyz = np.stack([centre[:, 0] + ls * nx, centre[:, 1] + ls * ny, np.full((len(ls), len(ss)), z)], axis=2)
         xy, depth = self.camera.project(cpose, xyz.reshape(-1, 3), self.size)  # type: ignore[union-attr]
         return xy.reshape(len(ls), len(ss), 2), depth.reshape(len(ls), len(ss))
-
-    def _quad(self, a: np.ndarray, b: np.ndarray, i: int, color: tuple[int, int, int]) -> None:
-        poly = [a[i], a[i + 1], b[i + 1], b[i]]
-        self.pg.draw.polygon(self.surface, color, [(float(p[0]), float(p[1])) for p in poly])
 
     def _dashes(self, cpose: tuple[float, float, float], s_cam: float, visibility: float) -> None:
         """The dashed centre line: 3 m stripes every 4.33 m (as the top-down view), up to 250 m."""
