@@ -189,3 +189,25 @@ def test_session_sends_the_clamped_torque_and_stops_on_exit_and_on_a_crash() -> 
     with pytest.raises(RuntimeError, match="simulated crash"):
         run_session(_TorqueEnv(fail_at=3), WheelDriver(dev2, WheelCalibration()), feedback=fb2)
     assert fb2.stopped and dev2.playing == set()
+
+
+def test_effects_are_stopped_at_interpreter_exit(tmp_path) -> None:
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "from sharedenv.drivers.forcefeedback import ForceFeedback, FfbConfig\n"
+        "class Dev:\n"
+        "    def upload_effect(self, e): return 0\n"
+        "    def write(self, t, c, v): pass\n"
+        "    def erase_effect(self, i): print('erased', i, flush=True)\n"
+        "fb = ForceFeedback(Dev(), FfbConfig(spring=0.0))\n"
+        "fb.update(1.0)\n"
+        "raise SystemExit(3)   # the program ends without calling stop()\n"
+    )
+    root = str(Path(__file__).resolve().parents[2])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": root})
+    assert out.returncode == 3 and out.stdout.strip() == "erased 0", out.stderr
