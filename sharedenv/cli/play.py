@@ -216,9 +216,12 @@ def _play(args: argparse.Namespace) -> int:
 
         explanation = crash_explanation(getattr(env.unwrapped, "world", None))
         lines = ([explanation, ""] if explanation else []) + format_kpis(session_kpis(log), len(log))
-        if args.end_screen > 0:
+        end_screen = args.end_screen
+        if end_screen is None:   # nobody sees an offscreen / dummy display: do not wait there
+            end_screen = 0.0 if devices.pg.display.get_driver() in ("offscreen", "dummy") else 30.0
+        if end_screen > 0:
             Screens(devices.window.canvas, devices.window.present).message("End of the drive", "\n".join(lines),
-                                                                           timeout=args.end_screen)
+                                                                           timeout=end_screen)
     except KeyboardInterrupt:  # keep what was driven
         episode = getattr(env.unwrapped, "episode_log", None)
         log.episode = episode if isinstance(episode, EpisodeLog) else None
@@ -251,8 +254,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int_at_least(0), default=0)
     p.add_argument("--out", default=None, help="session log file (.npz); the episode log goes next to it")
     p.add_argument("--max-steps", type=int_at_least(1), default=None)
-    p.add_argument("--end-screen", type=float, default=600.0, metavar="S",
-                   help="show the end-of-episode KPI screen for at most S seconds (ENTER closes it; 0: none)")
+    p.add_argument("--end-screen", type=float, default=None, metavar="S",
+                   help="show the end-of-episode KPI screen for at most S seconds (ENTER closes it; 0: none; "
+                        "default 30, 0 on an offscreen / dummy SDL display)")
     add_device_arguments(p)
     p.set_defaults(func=_play)
     return p
