@@ -35,8 +35,9 @@ __all__ = ["WheelDevice", "WheelCalibration", "WheelDriver", "calibrate", "ABS_X
 ABS_X = 0
 """evdev code of the absolute x axis (the rim of most wheels)."""
 BTN_DEFAULTS = {"pause": 0x127, "quit": 0x126, "kill": 0x120}
-"""Default buttons (evdev codes): BTN_BASE3 / BTN_BASE2 (often the Start / Select-like buttons) and BTN_TRIGGER
-(the first wheel button, e.g. a paddle on many wheels): check them with ``evtest`` (docs/experiments.md)."""
+"""Default buttons (evdev codes): pause BTN_BASE2, quit BTN_BASE and the kill switch BTN_TRIGGER (the first
+button of a wheel); which physical button each is differs between wheels: check them with ``evtest``
+(docs/experiments.md)."""
 
 
 class WheelDevice(Protocol):
