@@ -40,13 +40,16 @@ def _size(text: str) -> tuple[int, int]:
 def add_device_arguments(p: argparse.ArgumentParser) -> None:
     """Input device, force feedback and view arguments (``play`` and ``experiment``)."""
     p.add_argument("--device", choices=("keyboard", "joystick", "wheel"), default="keyboard",
-                   help="keyboard | joystick (pygame: gamepad, wheel) | wheel (evdev: the rim angle, needs --wheel)")
-    p.add_argument("--axis", type=int, default=0, help="joystick axis")
-    p.add_argument("--pedal-axis", type=int, default=None, help="joystick axis of the pedal in the +pedal modes "
-                   "(up = accelerator; default: none, the ACC drives)")
-    p.add_argument("--deadzone", type=float, default=0.05)
-    p.add_argument("--gain", type=float, default=1.0)
-    p.add_argument("--invert", action="store_true")
+                   help="input device: keyboard (arrow keys), joystick (pygame: gamepad, steering wheel) or wheel "
+                        "(evdev: the rim angle, needs --wheel)")
+    p.add_argument("--axis", type=int, default=0, metavar="K", help="joystick axis that steers")
+    p.add_argument("--pedal-axis", type=int, default=None, metavar="K",
+                   help="joystick axis of the pedal in the +pedal modes (up = accelerator; default: none, the ACC "
+                        "drives)")
+    p.add_argument("--deadzone", type=float, default=0.05, metavar="D",
+                   help="joystick dead zone: |axis| below D reads as 0 [-]")
+    p.add_argument("--gain", type=float, default=1.0, metavar="G", help="joystick steering gain [-]")
+    p.add_argument("--invert", action="store_true", help="invert the joystick's steering axis")
     p.add_argument("--wheel", default=None, metavar="PATH",
                    help="evdev device of the wheel (/dev/input/by-id/...-event-joystick): read by --device wheel, "
                         "force feedback with --ffb")
@@ -62,7 +65,8 @@ def add_device_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ffb-spring", type=float, default=0.1, help="centring spring, fraction of the maximum [-]")
     p.add_argument("--ffb-invert", action="store_true",
                    help="flip the force direction (check it: docs/experiments.md)")
-    p.add_argument("--view", choices=("chase", "first-person", "top-down"), default="chase")
+    p.add_argument("--view", choices=("chase", "first-person", "top-down"), default="chase",
+                   help="driver's view: chase camera, the driver's eye, or the top-down researcher view")
     p.add_argument("--fullscreen", action="store_true", help="start in full screen (F11 toggles)")
     p.add_argument("--size", type=_size, default=(1280, 720), metavar="WxH", help="window size (default 1280x720)")
 
@@ -245,15 +249,21 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sharedenv play corrective|evasive``."""
     p = subparsers.add_parser("play", help="drive a scenario yourself in real time (keyboard, gamepad, wheel)",
                               description="Drive a scenario in real time with the automation in the loop.")
-    p.add_argument("use_case", choices=USE_CASES)
-    p.add_argument("--arbitration", default=None, help="manual | baseline | fixed:4.0 | fuzzy | rules")
+    p.add_argument("use_case", choices=USE_CASES, help="the env: corrective (overtaking in fog) or evasive "
+                   "(a motorcycle invades the lane)")
+    p.add_argument("--arbitration", default=None, metavar="NAME",
+                   help="manual | baseline | fixed:4.0 | fuzzy | rules (default: the env's, fuzzy / rules)")
     p.add_argument("--action-mode", choices=ACTION_MODES, default="angle",
                    help="angle | torque, or angle+pedal | torque+pedal (UP/W accelerate, DOWN/S brake; joystick: "
                         "--pedal-axis)")
-    p.add_argument("--scenario", default=None, help="scenario name or TOML path")
-    p.add_argument("--seed", type=int_at_least(0), default=0)
-    p.add_argument("--out", default=None, help="session log file (.npz); the episode log goes next to it")
-    p.add_argument("--max-steps", type=int_at_least(1), default=None)
+    p.add_argument("--scenario", default=None, metavar="NAME|PATH",
+                   help="scenario name or TOML path (default: the use case's)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, metavar="S",
+                   help="episode seed (traffic and event timing)")
+    p.add_argument("--out", default=None, metavar="NPZ",
+                   help="session log file (.npz); the episode log goes next to it (default: none saved)")
+    p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N",
+                   help="stop after N steps of 50 ms (default: the scenario's end)")
     p.add_argument("--end-screen", type=float, default=None, metavar="S",
                    help="show the end-of-episode KPI screen for at most S seconds (ENTER closes it; 0: none; "
                         "default 30, 0 on an offscreen / dummy SDL display)")
