@@ -34,7 +34,7 @@ from sharedenv.config import (
 from sharedenv.control.arbitration import make_arbitration
 from sharedenv.control.arbitration.base import Arbitration, ArbitrationContext, ArbitrationDecision
 from sharedenv.control.nmpc.model import lane_local_state
-from sharedenv.control.nmpc.solver import SharedSteeringNMPC
+from sharedenv.control.nmpc.solver import NmpcSolution, SharedSteeringNMPC
 from sharedenv.episode_log import MODE_CODES, EpisodeLog
 from sharedenv.kpi import KpiConfig, episode_kpis
 from sharedenv.physics.steering import IOMEGA, IPSI, IR, ITHETA, IVX, IVY, IX, IY, ExecutionLoop
@@ -284,6 +284,15 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------------------------------------ step
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Advance 50 ms: arbitration → NMPC → 50 × 1 ms of PID + EPS + column + vehicle → traffic."""
+        begin = self._step_begin(action)
+        problem = begin[-1]
+        op = self._operational(begin, self.nmpc.solve(*problem) if problem is not None else None)
+        return self._step_end(begin, op, self.plant.advance(*self._plant_inputs(begin, op)))
+
+    # The phases of one step, also called by sharedenv.envs.vector (which solves the NMPC problems and advances
+    # the plants of all its envs in one call each, between the phases): begin (action, tactical level, the NMPC
+    # problem or None), operational (the solution applied), plant inputs, end (world, reward, info, log).
+    def _step_begin(self, action: Any) -> tuple[Any, ...]:
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._pedal_mode:
@@ -299,7 +308,6 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         world = self.world
         assert world is not None
         st = self.plant.state
-        dt = self._dt
         vx, vy = float(st[IVX]), float(st[IVY])
         e_y, e_psi = self._e_y, self._e_psi
         e_y_rate = vx * math.sin(e_psi) + vy * math.cos(e_psi)       # eq. (7)
@@ -307,26 +315,39 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         # tactical level
         decision = self.arbitration.decide(self._context(e_y, e_y_rate, vx))
         lam = min(float(decision.authority), self.nmpc_config.authority_max)  # a user λ above the max is clipped
-        mode = decision.mode
 
         # operational level (skipped when there is nothing to command)
         t_start = self._torque_mpc
+        problem = None
         if lam > 0.0 or t_start != 0.0:
             x0 = lane_local_state(e_y, e_psi, vx, vy, float(st[IR]), float(st[ITHETA]), float(st[IOMEGA]), t_start)
-            road = world.road
-            curvature = road.curvature_profile(self._s + vx * self._stage_times)
-            sol = self.nmpc.solve(x0, lam, decision.ey_upper, self._corridor_lower(decision.ey_lower, vx),
-                                  curvature)
-            t_end, status, bound = sol.torque, sol.status, sol.execution_bound
-            solve_ms = sol.solve_ms if self.measure_time else 0.0
-            self._prediction = sol.predicted
-        else:
-            t_end, status, solve_ms, bound = 0.0, -1, 0.0, lam
-            self._prediction = None
+            curvature = world.road.curvature_profile(self._s + vx * self._stage_times)
+            problem = (x0, lam, decision.ey_upper, self._corridor_lower(decision.ey_lower, vx), curvature)
+        return a, pedal, clipped, decision, lam, t_start, vx, problem
 
-        # execution level + plant
-        tm, td, _tsat = self.plant.advance(t_start, t_end, bound, a * self._input_scale, self._input_mode,
-                                           self._ax(vx, pedal))
+    def _operational(self, begin: tuple[Any, ...], sol: NmpcSolution | None) -> tuple[float, int, float, float]:
+        """(T_end, NMPC status, solve time [ms], execution bound) of the step's solution (None: no solve)."""
+        if sol is None:
+            self._prediction = None
+            return 0.0, -1, 0.0, begin[4]
+        self._prediction = sol.predicted
+        return sol.torque, sol.status, sol.solve_ms if self.measure_time else 0.0, sol.execution_bound
+
+    def _plant_inputs(self, begin: tuple[Any, ...], op: tuple[float, int, float, float]
+                      ) -> tuple[float, float, float, float, int, float]:
+        """The arguments of :meth:`ExecutionLoop.advance` for this step."""
+        a, pedal, _, _, _, t_start, vx, _ = begin
+        return t_start, op[0], op[3], a * self._input_scale, self._input_mode, self._ax(vx, pedal)
+
+    def _step_end(self, begin: tuple[Any, ...], op: tuple[float, int, float, float],
+                  plant_out: tuple[float, float, float]) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a, pedal, clipped, decision, lam, t_start, _, _ = begin
+        t_end, status, solve_ms, _ = op
+        tm, td, _tsat = plant_out
+        mode = decision.mode
+        world = self.world
+        assert world is not None
+        dt = self._dt
         self._torque_mpc, self._torque_motor, self._torque_driver = t_end, tm, td
         self._authority, self._mode = lam, mode
 

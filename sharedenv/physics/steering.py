@@ -60,6 +60,7 @@ __all__ = [
     "IX", "IY", "IPSI", "IVX", "IVY", "IR", "ITHETA", "IOMEGA", "ICURRENT", "IINTEGRAL", "IDERIV",
     "IERROR", "IMEAS", "NSTATE",
     "ExecutionLoop",
+    "ExecutionLoopBatch",
     "damping",
     "self_aligning_torque",
     "simulate_vehicle",
@@ -235,6 +236,58 @@ def _rk4_step(x, h, t_motor, mode, drv, ax, hold, b_lam, p, tyre):  # type: igno
     return y, (td1 + 2.0 * td2 + 2.0 * td3 + td4) / 6.0, (ts1 + 2.0 * ts2 + 2.0 * ts3 + ts4) / 6.0
 
 
+@njit(inline="always")
+def _advance_period(s, p, tyre, ref0, ref1, authority, drv, mode, ax):  # type: ignore[no-untyped-def]
+    """All substeps of one control period (see the module docstring); mutates ``s``; returns the means of
+    (T_motor, T_driver, T_sat) over the period."""
+    n = int(p[_P_N])
+    h = p[_P_H]
+    gear_kt = p[_P_GEAR] * p[_P_KT]
+    i_max, u_max, inv_res = p[_P_IMAX], p[_P_UMAX], 1.0 / p[_P_R]
+    lam = max(authority, 0.0)
+    t_lim = min(lam, gear_kt * i_max)
+    b_lam = p[_P_B] * math.sqrt((lam + 1.0) / 2.0)
+    tau_e = p[_P_L] * inv_res
+    decay = math.exp(-h / tau_e)
+    mean_fac = tau_e / h * (1.0 - decay)   # mean of the exponential over the substep
+    kp, ki, emf = p[_P_KP], p[_P_KI], p[_P_EMF]
+    d_pole = (2.0 * p[_P_DTAU] - h) / (2.0 * p[_P_DTAU] + h)
+    d_gain = 2.0 * p[_P_KD] / (2.0 * p[_P_DTAU] + h)
+    d_ref = (ref1 - ref0) / n
+    x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7])
+    cur, integ, dterm, e_prev, meas_prev = s[ICURRENT], s[IINTEGRAL], s[IDERIV], s[IERROR], s[IMEAS]
+    sum_tm = 0.0
+    sum_td = 0.0
+    sum_ts = 0.0
+    for step in range(n):
+        ref = min(max(ref0 + d_ref * (step + 1), -t_lim), t_lim)
+        meas = gear_kt * cur
+        e = ref - meas
+        dterm = d_pole * dterm - d_gain * (meas - meas_prev)
+        u_ff = emf * gear_kt * x[7]          # back-EMF feed-forward k_e·gear·ω
+        integ_new = integ + 0.5 * ki * h * (e + e_prev)
+        u_raw = kp * e + integ_new + dterm + u_ff
+        pushes_up = e > 0.0 and (u_raw > u_max or cur >= i_max)
+        pushes_down = e < 0.0 and (u_raw < -u_max or cur <= -i_max)
+        if not (pushes_up or pushes_down):
+            integ = min(max(integ_new, -u_max), u_max)
+        u = min(max(kp * e + integ + dterm + u_ff, -u_max), u_max)
+        # L di/dt = u - R i - k_e gear ω, exact over h with u and ω held; k_e = k_t.
+        i_ss = (u - gear_kt * x[7]) * inv_res
+        t_motor = gear_kt * min(max(i_ss + (cur - i_ss) * mean_fac, -i_max), i_max)
+        cur = min(max(i_ss + (cur - i_ss) * decay, -i_max), i_max)
+        x, td, ts = _rk4_step(x, h, t_motor, mode, drv, ax, False, b_lam, p, tyre)
+        sum_tm += t_motor
+        sum_td += td
+        sum_ts += ts
+        e_prev = e
+        meas_prev = meas
+    for j in range(_NX):
+        s[j] = x[j]
+    s[ICURRENT], s[IINTEGRAL], s[IDERIV], s[IERROR], s[IMEAS] = cur, integ, dterm, e_prev, meas_prev
+    return sum_tm / n, sum_td / n, sum_ts / n
+
+
 def _build_kernels(source_key: str) -> tuple[Callable[..., Any], ...]:
     """The cached entry points. Their only closure variable is ``source_key`` (a hash of vehicle.py): numba
     puts closure contents into its cache key, so an edited vehicle model recompiles instead of loading a
@@ -253,52 +306,21 @@ def _build_kernels(source_key: str) -> tuple[Callable[..., Any], ...]:
         """All substeps of one control period (see the module docstring); mutates ``s``."""
         if len(source_key) == 0:  # never true: it makes source_key part of the cache key
             ax = math.nan
-        n = int(p[_P_N])
-        h = p[_P_H]
-        gear_kt = p[_P_GEAR] * p[_P_KT]
-        i_max, u_max, inv_res = p[_P_IMAX], p[_P_UMAX], 1.0 / p[_P_R]
-        lam = max(authority, 0.0)
-        t_lim = min(lam, gear_kt * i_max)
-        b_lam = p[_P_B] * math.sqrt((lam + 1.0) / 2.0)
-        tau_e = p[_P_L] * inv_res
-        decay = math.exp(-h / tau_e)
-        mean_fac = tau_e / h * (1.0 - decay)   # mean of the exponential over the substep
-        kp, ki, emf = p[_P_KP], p[_P_KI], p[_P_EMF]
-        d_pole = (2.0 * p[_P_DTAU] - h) / (2.0 * p[_P_DTAU] + h)
-        d_gain = 2.0 * p[_P_KD] / (2.0 * p[_P_DTAU] + h)
-        d_ref = (ref1 - ref0) / n
-        x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7])
-        cur, integ, dterm, e_prev, meas_prev = s[ICURRENT], s[IINTEGRAL], s[IDERIV], s[IERROR], s[IMEAS]
-        sum_tm = 0.0
-        sum_td = 0.0
-        sum_ts = 0.0
-        for step in range(n):
-            ref = min(max(ref0 + d_ref * (step + 1), -t_lim), t_lim)
-            meas = gear_kt * cur
-            e = ref - meas
-            dterm = d_pole * dterm - d_gain * (meas - meas_prev)
-            u_ff = emf * gear_kt * x[7]          # back-EMF feed-forward k_e·gear·ω
-            integ_new = integ + 0.5 * ki * h * (e + e_prev)
-            u_raw = kp * e + integ_new + dterm + u_ff
-            pushes_up = e > 0.0 and (u_raw > u_max or cur >= i_max)
-            pushes_down = e < 0.0 and (u_raw < -u_max or cur <= -i_max)
-            if not (pushes_up or pushes_down):
-                integ = min(max(integ_new, -u_max), u_max)
-            u = min(max(kp * e + integ + dterm + u_ff, -u_max), u_max)
-            # L di/dt = u - R i - k_e gear ω, exact over h with u and ω held; k_e = k_t.
-            i_ss = (u - gear_kt * x[7]) * inv_res
-            t_motor = gear_kt * min(max(i_ss + (cur - i_ss) * mean_fac, -i_max), i_max)
-            cur = min(max(i_ss + (cur - i_ss) * decay, -i_max), i_max)
-            x, td, ts = _rk4_step(x, h, t_motor, mode, drv, ax, False, b_lam, p, tyre)
-            sum_tm += t_motor
-            sum_td += td
-            sum_ts += ts
-            e_prev = e
-            meas_prev = meas
-        for j in range(_NX):
-            s[j] = x[j]
-        s[ICURRENT], s[IINTEGRAL], s[IDERIV], s[IERROR], s[IMEAS] = cur, integ, dterm, e_prev, meas_prev
-        return sum_tm / n, sum_td / n, sum_ts / n
+        return _advance_period(s, p, tyre, ref0, ref1, authority, drv, mode, ax)
+
+    @njit(cache=True, error_model="numpy")
+    def advance_rows(states, params, tyre, rows, inputs, out):  # type: ignore[no-untyped-def]
+        """``advance`` of ``states[rows[k]]`` with ``params[rows[k]]`` and the inputs ``inputs[k]`` = (ref0, ref1,
+        authority, drv, mode, ax), results into ``out[k]``: many loops in one call, the same code per loop."""
+        if len(source_key) == 0:  # never true: it makes source_key part of the cache key
+            out[:] = math.nan
+        for k in range(rows.shape[0]):
+            u = inputs[k]
+            i = rows[k]
+            tm, td, ts = _advance_period(states[i], params[i], tyre, u[0], u[1], u[2], u[3], int(u[4]), u[5])
+            out[k, 0] = tm
+            out[k, 1] = td
+            out[k, 2] = ts
 
     @njit(cache=True, error_model="numpy")
     def simulate(x0, delta, ax, h, steps, p, tyre):  # type: ignore[no-untyped-def]
@@ -314,10 +336,10 @@ def _build_kernels(source_key: str) -> tuple[Callable[..., Any], ...]:
                 out[step, j] = x[j]
         return out
 
-    return vehicle_terms, advance, simulate
+    return vehicle_terms, advance, advance_rows, simulate
 
 
-_vehicle_terms_kernel, _advance_kernel, _simulate_kernel = _build_kernels(_VEHICLE_SOURCE_KEY)
+_vehicle_terms_kernel, _advance_kernel, _advance_rows_kernel, _simulate_kernel = _build_kernels(_VEHICLE_SOURCE_KEY)
 
 
 def compiled_vehicle_rhs(x: np.ndarray, delta: float, ax: float, params: VehicleParams) -> np.ndarray:
@@ -420,6 +442,48 @@ class ExecutionLoop:
         self._p = _pack(self.config)
         self._tyre = _tyre_arg(self.config.vehicle)
         self.state = np.array(data["state"], dtype=np.float64)
+
+
+class ExecutionLoopBatch:
+    """Many :class:`ExecutionLoop` objects advanced in ONE compiled call (a vector env's plants).
+
+    Loop i's ``state`` becomes a view of row i of one (n, NSTATE) array (:meth:`bind`; bind again after a loop
+    object is replaced). :meth:`advance` runs the same compiled period as :meth:`ExecutionLoop.advance` for each
+    selected loop, so the results are the same bit for bit. All loops share one vehicle tyre model.
+    """
+
+    def __init__(self, loops: list[ExecutionLoop]) -> None:
+        if not loops:
+            raise ValueError("ExecutionLoopBatch: needs at least one loop")
+        self._tyre = loops[0]._tyre
+        self.states = np.zeros((len(loops), NSTATE))
+        self.params = np.zeros((len(loops), _NP))
+        self.loops = list(loops)
+        for i, loop in enumerate(loops):
+            self.bind(i, loop)
+
+    def bind(self, i: int, loop: ExecutionLoop) -> None:
+        """Make ``loop`` the batch's loop i (its state continues as a view of row i)."""
+        if loop._tyre != self._tyre:
+            raise ValueError("ExecutionLoopBatch: all loops need the same tyre model")
+        self.states[i] = loop.state
+        self.params[i] = loop._p
+        loop.state = self.states[i]
+        self.loops[i] = loop
+
+    def advance(self, rows: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """Advance the loops ``rows`` (int64) by one control period; ``inputs[k]`` = the arguments of
+        :meth:`ExecutionLoop.advance` for loop ``rows[k]`` (input_mode as a float 0.0 / 1.0).
+
+        Returns:
+            (len(rows), 3): (torque_motor_mean, torque_driver_mean, torque_sat_mean) per loop [N·m].
+        """
+        modes = inputs[:, 4]
+        if not np.all((modes == 0.0) | (modes == 1.0)):
+            raise ValueError(f"ExecutionLoopBatch.advance: input_mode values {np.unique(modes)}; allowed 0 or 1")
+        out = np.empty((rows.shape[0], 3))
+        _advance_rows_kernel(self.states, self.params, self._tyre, rows, inputs, out)
+        return out
 
 
 # --------------------------------------------------------------------------------- torque-loop analysis

@@ -12,6 +12,16 @@ The compiled backend builds the least-distance QP of one real-time iteration in 
   so gcc vectorises them; the generic sparse ``casadi_mtimes`` of the MX code was 2/3 of its time.
 
 The output layout is :class:`sharedenv.control.nmpc.qp._Layout` (o_M, o_bu, o_bl, o_Rinv, o_c, o_x, o_G).
+
+The same library holds the whole real-time iteration as one C entry, ``sharedenv_nmpc_solve`` (one job) and
+``sharedenv_nmpc_solve_batch`` (many jobs, e.g. the envs of a vector env, in one call): input checks, the QP
+build, DAQP (called through its function pointer, warm working set with the two cold retries of
+:class:`sharedenv.control.nmpc.daqp._DaqpC`), Δu = R⁻¹z_u − c_u, the bound check and clip of the first move, the
+predicted trajectory x̄ + G·Δu and the shifted warm start. Its arithmetic is that of the Python path of
+:class:`sharedenv.control.nmpc.solver.SharedSteeringNMPC` operation for operation: the two matrix-vector
+products go through the same BLAS routine numpy's ``@`` calls (``cblas_dgemv`` of numpy's OpenBLAS, passed in
+as a function pointer), and Python's ``min``/``max`` are mirrored by ``PYMIN``/``PYMAX``, so both paths give
+the same bits (tested).
 """
 
 from __future__ import annotations
@@ -230,18 +240,100 @@ int {NAME}(const double* p, double* out) {{
       for (int i = 0; i < NX; ++i) Go[j * (N * NX) + (k - 1) * NX + i] = (j < k) ? G[k][i][j] : 0.0;
   return 0;
 }}
+
+/* ---- the whole real-time iteration in one call (layout of the job: sharedenv.control.nmpc.codegen._Job) ---- */
+#define NP (P_EYL + N + 1)
+#define PYMAX(a, b) ((b) > (a) ? (b) : (a))
+#define PYMIN(a, b) ((b) < (a) ? (b) : (a))
+
+typedef struct {{ double* x; double* lam; double fval, soft_slack; int exitflag, iter, nodes;
+                 double solve_time, setup_time; }} daqp_result;
+typedef void (*daqp_fn)(void* res, void* qp, void* settings);
+typedef void (*gemv_fn)(int order, int trans, long long m, long long n, double alpha, const double* a,
+                        long long lda, const double* x, long long incx, double beta, double* y, long long incy);
+typedef struct {{
+  double* p; double* out; double* ubar; double* z; int* sense;
+  void* res; void* qp; void* settings;
+  double* pred; double* du; double* unew; double* gdu; double* result;
+  daqp_fn daqp; gemv_fn gemv;
+}} nmpc_job;
+
+static void cold_set(int* sense) {{
+  for (int i = 0; i < N + MT; ++i) sense[i] = 0;
+  for (int i = N; i < NV; ++i) sense[i] = 3;
+}}
+
+/* result = [code, torque, rate, T0, qp_iterations]; code 0 ok, 1 bad input, 2 QP build, 3 QP solve, 4 bounds */
+static int solve_one(nmpc_job* j) {{
+  double* p = j->p;
+  double* out = j->out;
+  double* res = j->result;
+  memcpy(p + P_U, j->ubar, N * sizeof(double));
+  for (int i = 0; i < NP; ++i) if (!isfinite(p[i])) return 1;
+  const double lam = p[P_LAM];
+  if (!(0.0 <= lam)) return 1;
+  for (int k = 0; k <= N; ++k) if (!(p[P_EYL + k] <= p[P_EYU + k])) return 1;
+  if ({NAME}(p, out) != 0) return 2;
+  daqp_result* r = (daqp_result*)j->res;
+  j->daqp(j->res, j->qp, j->settings);
+  int flag = r->exitflag, iters = r->iter;
+  if (flag != 1 && flag != 2) {{
+    cold_set(j->sense);
+    j->daqp(j->res, j->qp, j->settings);
+    flag = r->exitflag; iters += r->iter;
+    if (flag != 1 && flag != 2) {{
+      for (int i = 0; i < N + MT; ++i) j->sense[i] = 0;
+      j->daqp(j->res, j->qp, j->settings);
+      flag = r->exitflag; iters += r->iter;
+    }}
+  }}
+  res[4] = iters;
+  if (flag != 1 && flag != 2) return 3;
+  double* du = j->du;
+  double* un = j->unew;
+  j->gemv(101, 111, N, N, 1.0, out + O_RINV, N, j->z, 1, 0.0, du, 1);      /* R^-1 z_u (row-major) */
+  for (int a = 0; a < N; ++a) du[a] = du[a] - out[O_C + a];
+  for (int a = 0; a < N; ++a) un[a] = j->ubar[a] + du[a];
+  for (int a = 0; a < N; ++a) if (!isfinite(un[a])) return 4;
+  const double T0 = p[P_X0 + {P_T}];
+  const double tb = PYMAX(lam, fabs(T0) - {RATE!r} * {TS!r});
+  double r0 = un[0];
+  if (fabs(r0) > {RATE!r} + {BOUND_TOL!r} || fabs(T0 + {TS!r} * r0) > tb + {BOUND_TOL!r}) return 4;
+  r0 = PYMIN(PYMAX(r0, -{RATE!r}), {RATE!r});
+  r0 = PYMIN(PYMAX(r0, (-tb - T0) / {TS!r}), (tb - T0) / {TS!r});
+  un[0] = r0;
+  memcpy(j->pred, out + O_X, (N + 1) * NX * sizeof(double));
+  j->gemv(102, 111, N * NX, N, 1.0, out + O_G, N * NX, du, 1, 0.0, j->gdu, 1);   /* G du (column-major) */
+  for (int i = 0; i < N * NX; ++i) j->pred[NX + i] = j->pred[NX + i] + j->gdu[i];
+  res[1] = T0 + {TS!r} * r0;
+  res[2] = r0;
+  res[3] = T0;
+  for (int a = 0; a < N - 1; ++a) j->ubar[a] = un[a + 1];
+  j->ubar[N - 1] = un[N - 1];
+  return 0;
+}}
+
+int sharedenv_nmpc_solve(nmpc_job* j) {{
+  j->result[0] = solve_one(j);
+  return (int)j->result[0];
+}}
+
+void sharedenv_nmpc_solve_batch(int n, nmpc_job** jobs) {{
+  for (int i = 0; i < n; ++i) jobs[i]->result[0] = solve_one(jobs[i]);
+}}
 """
 
 
 def kernel_source(cfg: NmpcConfig, lin_sizes: tuple[int, int, int, int], idx: dict[str, int], nx: int,
-                  inf: float) -> str:
-    """The kernel's C source for ``cfg`` (constants baked in) calling the generated ``nmpc_lin``."""
+                  inf: float, bound_tol: float) -> str:
+    """The kernel's C source for ``cfg`` (constants baked in) calling the generated ``nmpc_lin``; ``bound_tol``
+    is the solver's tolerance on the first move's hard bounds [N·m/s, N·m]."""
     r_s, r_r = math.sqrt(2.0 * cfg.slack_l2), math.sqrt(2.0 * cfg.slack_r_l2)
     v_s, v_r = cfg.slack_l1 / r_s, cfg.slack_r_l1 / r_r
     values: dict[str, Any] = dict(
         N=cfg.N, NX=nx, INF=inf, NAME=KERNEL_NAME, TS=cfg.Ts, RATE=cfg.torque_rate_max, RMAX=cfg.r_max,
         W_X=cfg.w_X, W_Y=cfg.w_Y, W_PSI=cfg.w_Psi, W_R=cfg.w_r, W_T=cfg.w_T, W_DT=cfg.w_dT,
         AUTH_MIN=cfg.authority_min, V_S=v_s, V_R=v_r, INV_RS=1.0 / r_s, INV_RR=1.0 / r_r,
-        OFF_S=v_s / r_s, OFF_R=v_r / r_r,
+        OFF_S=v_s / r_s, OFF_R=v_r / r_r, BOUND_TOL=bound_tol,
         SZ_ARG=lin_sizes[0], SZ_RES=lin_sizes[1], SZ_IW=lin_sizes[2], SZ_W=lin_sizes[3], **idx)
     return _TEMPLATE.format(**values)

@@ -13,6 +13,8 @@ from sharedenv.control.nmpc.model import NX, P_EY, P_PSI, P_R, P_T, P_X, P_Y, _l
 
 DAQP_INF = 1e30
 """DAQP's infinity (bounds at or beyond it are ignored)."""
+BOUND_TOL = 1e-6
+"""Tolerance on the hard bounds of a solution's first move before it is clipped onto them [N·m/s, N·m]."""
 
 
 class _Layout:

@@ -6,13 +6,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from sharedenv.config import CORRECTIVE_NMPC, NmpcConfig, SteeringParams, VehicleParams
-from sharedenv.control.nmpc.codegen import _CKernel, _compiled_library
+from sharedenv.control.nmpc.codegen import _CKernel, _compiled_library, _FusedRti, numpy_dgemv, solve_batch
 from sharedenv.control.nmpc.daqp import _DaqpC
 from sharedenv.control.nmpc.model import (
     _STEERING,
@@ -28,11 +29,10 @@ from sharedenv.control.nmpc.model import (
     _rk4,
     continuous_model,
 )
-from sharedenv.control.nmpc.qp import _build_qp_function, _Layout, _torque_bound, _tracked
+from sharedenv.control.nmpc.qp import BOUND_TOL, _build_qp_function, _Layout, _torque_bound, _tracked
 
-__all__ = ["NmpcSolution", "SharedSteeringNMPC"]
+__all__ = ["NmpcSolution", "SharedSteeringNMPC", "solve_many"]
 
-_BOUND_TOL = 1e-6
 _SOLVERS = ("rti", "converged")
 _BACKENDS = ("auto", "compiled", "casadi")
 
@@ -101,6 +101,8 @@ class SharedSteeringNMPC:
         self._last_pred: np.ndarray | None = None
         self._last_torque = 0.0
         self.backend = "casadi"
+        self._fused: _FusedRti | None = None
+        self._lib: Any = None
         if solver == "rti":
             lib = None
             if backend in ("auto", "compiled"):
@@ -112,10 +114,15 @@ class SharedSteeringNMPC:
                 self.backend = "compiled"
                 self._cfun = _CKernel(lib, L)
                 self._out = self._cfun.out
+                self._p = self._cfun.inp            # packed in place: the kernel reads it
             else:
                 self._fun = _build_qp_function(config, vehicle, steering)
                 self._out = np.zeros(L.nout)
             self._daqp = _DaqpC(L, self._out, config.qp_primal_tol)
+            gemv = numpy_dgemv() if lib is not None else None
+            if gemv is not None:
+                self._lib = lib
+                self._fused = _FusedRti(self._cfun, self._daqp, self._ubar, L, gemv)
             out = self._out
             self._M = out[L.o_M].reshape(L.mA, L.nv)
             self._Rinv = out[L.o_Rinv].reshape(config.N, config.N)
@@ -211,6 +218,16 @@ class SharedSteeringNMPC:
                 raises: it returns a fallback solution (status 1 or 2).
         """
         t0 = time.perf_counter()
+        xa, lam = self._pack(x0, authority, ey_upper, ey_lower, curvature)
+        fused = self._fused_job()
+        if fused is not None:
+            fused()
+            return self._fused_solution(fused, xa, lam, t0)
+        return self._solve_stepwise(xa, lam, t0)
+
+    def _pack(self, x0: np.ndarray, authority: float, ey_upper: np.ndarray | None, ey_lower: np.ndarray | None,
+              curvature: np.ndarray | None) -> tuple[np.ndarray, float]:
+        """Check the shapes and write the problem into the packed parameter vector (the warm start apart)."""
         L, p = self._L, self._p
         xa = np.asarray(x0, dtype=np.float64)
         if xa.shape != (NX,):
@@ -220,12 +237,40 @@ class SharedSteeringNMPC:
         rho = self._vector(curvature, self._rho_default, "curvature")
         lam = min(float(authority), self.config.authority_max)      # λ above authority_max is clipped
         p[L.p_x0] = xa
-        p[L.p_u] = self._ubar
         p[L.p_lam] = lam
         p[L.p_rho] = rho
         p[L.p_eyu] = eyu
         p[L.p_eyl] = eyl
-        if not (np.isfinite(p).all() and 0.0 <= lam and (eyl <= eyu).all()):
+        return xa, lam
+
+    def _fused_job(self) -> _FusedRti | None:
+        """The one-call C solve, unless a test has swapped the QP build or the QP solver for another object."""
+        fused = self._fused
+        if fused is None or fused.kernel is not self._cfun or fused.daqp is not self._daqp:
+            return None
+        return fused
+
+    def _fused_solution(self, fused: _FusedRti, xa: np.ndarray, lam: float, t0: float, share: int = 1
+                        ) -> NmpcSolution:
+        """The NmpcSolution of a finished C solve (or the fallback it asks for); the solve time is the time since
+        ``t0`` divided by ``share`` (the number of solves of one batched call)."""
+        code, torque, rate, T0, iters = fused.result.tolist()
+        if code >= 3.0:                       # the QP solver ran
+            self.last_qp_iterations = int(iters)
+        if code != 0.0:
+            return self._fallback(xa, lam, t0)
+        solve_ms = (time.perf_counter() - t0) * 1e3 / share
+        pred = fused.pred.copy()
+        self._consecutive = 0
+        self._last_pred = pred
+        self._last_torque = torque
+        return NmpcSolution(torque, T0, rate, pred, 0, 1, solve_ms, True, max(lam, abs(T0), abs(torque)))
+
+    def _solve_stepwise(self, xa: np.ndarray, lam: float, t0: float) -> NmpcSolution:
+        """The solve step by step from Python (the uncompiled backend, IPOPT, and tests that swap parts)."""
+        L, p = self._L, self._p
+        p[L.p_u] = self._ubar
+        if not (np.isfinite(p).all() and 0.0 <= lam and (p[L.p_eyl] <= p[L.p_eyu]).all()):
             return self._fallback(xa, lam, t0)
         try:
             sol = self._solve_rti(xa, lam) if self.solver == "rti" else self._solve_converged(xa, lam)
@@ -246,7 +291,7 @@ class SharedSteeringNMPC:
                             max(lam, abs(T0), abs(torque)))
 
     def _checked(self, u_new: np.ndarray, T0: float, lam: float) -> bool:
-        """True if the answer is finite and its first move honours both hard bounds (to _BOUND_TOL).
+        """True if the answer is finite and its first move honours both hard bounds (to BOUND_TOL).
 
         The first move is then clipped exactly onto the bounds (removes the QP's tolerance-level violations).
         """
@@ -255,7 +300,7 @@ class SharedSteeringNMPC:
         if not math.isfinite(r0) or not np.isfinite(u_new).all():
             return False
         tb = max(lam, abs(T0) - cfg.torque_rate_max * cfg.Ts)
-        if abs(r0) > cfg.torque_rate_max + _BOUND_TOL or abs(T0 + cfg.Ts * r0) > tb + _BOUND_TOL:
+        if abs(r0) > cfg.torque_rate_max + BOUND_TOL or abs(T0 + cfg.Ts * r0) > tb + BOUND_TOL:
             return False
         r0 = min(max(r0, -cfg.torque_rate_max), cfg.torque_rate_max)
         r0 = min(max(r0, (-tb - T0) / cfg.Ts), (tb - T0) / cfg.Ts)
@@ -265,7 +310,6 @@ class SharedSteeringNMPC:
     def _solve_rti(self, xa: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray, int] | None:
         N = self.config.N
         if self.backend == "compiled":
-            self._cfun.inp[:] = self._p
             if self._cfun() != 0:
                 return None
         else:
@@ -338,6 +382,7 @@ def _restore(config: NmpcConfig, vehicle: VehicleParams, steering: SteeringParam
     """Unpickle a :class:`SharedSteeringNMPC` (see ``__reduce__``)."""
     obj = SharedSteeringNMPC(config, vehicle, steering, solver=solver, backend=backend)
     sense, w0 = warm.pop("_sense"), warm.pop("_w0")
+    obj._ubar[:] = warm.pop("_ubar")             # in place: the compiled solve points into it
     for name, value in warm.items():
         setattr(obj, name, value)
     if sense is not None:
@@ -345,3 +390,25 @@ def _restore(config: NmpcConfig, vehicle: VehicleParams, steering: SteeringParam
     if w0 is not None:
         obj._w0[:] = w0
     return obj
+
+
+def solve_many(controllers: Sequence[SharedSteeringNMPC],
+               problems: Sequence[tuple[np.ndarray, float, np.ndarray | None, np.ndarray | None,
+                                        np.ndarray | None]]) -> list[NmpcSolution]:
+    """One solve per controller, ``problems[i]`` = ``solve``'s arguments (x0, authority, ey_upper, ey_lower,
+    curvature) for ``controllers[i]``; the same solutions, bit for bit, as calling ``solve`` on each.
+
+    Controllers of one compiled library (the same problem configuration) solve in ONE C call
+    (``sharedenv_nmpc_solve_batch``); their ``solve_ms`` is the call's wall time divided by their number.
+    Any other mix solves one by one.
+    """
+    t0 = time.perf_counter()
+    packed = [c._pack(*prob) for c, prob in zip(controllers, problems, strict=True)]
+    jobs = [c._fused_job() for c in controllers]
+    lib = controllers[0]._lib if controllers else None
+    if lib is None or any(j is None or c._lib != lib for j, c in zip(jobs, controllers, strict=True)):
+        return [c.solve(*prob) for c, prob in zip(controllers, problems, strict=True)]
+    fused = [j for j in jobs if j is not None]
+    solve_batch(fused)
+    n = len(fused)
+    return [c._fused_solution(j, xa, lam, t0, n) for c, j, (xa, lam) in zip(controllers, fused, packed, strict=True)]
