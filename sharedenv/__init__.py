@@ -6,10 +6,21 @@ Importing the package registers ``sharedenv/Corrective-v1`` and ``sharedenv/Evas
 
 from __future__ import annotations
 
+from typing import Any
+
 from sharedenv.config import VehicleParams
 
 __version__ = "0.1.0"
-__all__ = ["VehicleParams", "__version__"]
+__all__ = ["VehicleParams", "__version__", "make_vec"]
+
+
+def make_vec(env_id: str, num_envs: int, **kwargs: Any) -> Any:
+    """``num_envs`` envs of ``env_id`` stepped in batches in one process: the native
+    :class:`gymnasium.vector.VectorEnv` of :mod:`sharedenv.envs.vector` (``autoreset_mode`` and the env's
+    constructor arguments as keywords). ``gymnasium.make_vec(env_id, num_envs)`` makes the same."""
+    from sharedenv.envs.vector import make_vec as _make_vec
+
+    return _make_vec(env_id, num_envs, **kwargs)
 
 
 def _register() -> None:
@@ -22,7 +33,8 @@ def _register() -> None:
     for use_case, env_id in ENV_IDS.items():
         entry = f"sharedenv.envs.shared_control:{use_case.capitalize()}Env"
         if env_id not in registry:
-            register(id=env_id, entry_point=entry, disable_env_checker=False)
+            register(id=env_id, entry_point=entry, disable_env_checker=False,
+                     vector_entry_point=f"sharedenv.envs.vector:{use_case}_vector_entry_point")
 
 
 _register()

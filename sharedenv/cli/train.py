@@ -29,6 +29,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--timesteps", type=int, default=None, help="total env steps")
     p.add_argument("--seed", type=int, default=None, help="seed (torch, numpy, envs)")
     p.add_argument("--n-envs", type=int, default=None, help="parallel envs (> 1: SubprocVecEnv)")
+    p.add_argument("--vec", choices=("subproc", "native"), default="subproc",
+                   help="how --n-envs envs run: subproc (one process each) or native (one batched vector env "
+                        "in this process)")
     p.add_argument("--arbitration", default=None, help="arbitration variant during training (default manual)")
     p.add_argument("--reaction-time", type=float, default=None, help="observation delay [s]")
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every N env steps (0 = never)")
@@ -55,7 +58,7 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     out = args.out if args.out is not None else Path(f"{config.use_case}-{config.algo}.zip")
     command = _command(args, out)
-    result = train(config, out, progress=not args.no_progress, verbose=True, command=command)
+    result = train(config, out, progress=not args.no_progress, verbose=True, command=command, vec=args.vec)
     assert result.path is not None
     final = result.evaluations[-1] if result.evaluations else None
     print(f"saved {result.path} ({result.path.stat().st_size / 1024:.0f} kB) after {config.timesteps} steps in "
@@ -72,7 +75,7 @@ def _command(args: argparse.Namespace, out: Path) -> str:
     for flag, value in (("--algo", args.algo), ("--config", args.config), ("--timesteps", args.timesteps),
                         ("--seed", args.seed), ("--n-envs", args.n_envs), ("--arbitration", args.arbitration),
                         ("--reaction-time", args.reaction_time), ("--eval-every", args.eval_every),
-                        ("--out", out)):
+                        ("--vec", args.vec if args.vec != "subproc" else None), ("--out", out)):
         if value is not None:
             parts += [flag, str(value)]
     return " ".join(shlex.quote(p) for p in parts)

@@ -234,6 +234,26 @@ def _env_factory(config: TrainConfig, scenario: ScenarioConfig) -> Callable[[], 
     return factory
 
 
+def _native_vec_env(config: TrainConfig, scenario: ScenarioConfig) -> Any:
+    """The training envs as ONE native vector env (sharedenv.envs.vector, batched NMPC and plant) behind SB3's
+    VecEnv API, with the reaction delay and the scaling of :func:`make_env` applied per env."""
+    from sharedenv.drivers.wrappers import ObservationDelay, delay_steps
+    from sharedenv.envs.vector import SB3VecEnv, make_vec
+
+    venv = make_vec(ENV_IDS[config.use_case], config.n_envs, autoreset_mode="SameStep",
+                    arbitration=config.arbitration, action_mode=config.action_mode, scenario=scenario,
+                    reward=config.reward_config())
+    delays = [ObservationDelay(delay_steps(config.reaction_time)) for _ in range(config.n_envs)]
+    scaled = ScaledObservation(venv.base_envs[0])
+
+    def see(i: int, obs: np.ndarray, reset: bool) -> np.ndarray:
+        return scaled.observation(delays[i].reset(obs) if reset else delays[i].push(obs))
+
+    sb3 = SB3VecEnv(venv, see, scaled.observation_space)
+    sb3.seed(config.seed)
+    return sb3
+
+
 def _set_determinism(seed: int) -> None:
     import torch
     from stable_baselines3.common.utils import set_random_seed
@@ -368,16 +388,24 @@ def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
 
 # ------------------------------------------------------------------------------------------------ training
 def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool = False, verbose: bool = False,
-          command: str | None = None) -> TrainResult:
-    """Train one surrogate; save it to ``out`` (a .zip with the sharedenv metadata) when given."""
+          command: str | None = None, vec: str = "subproc") -> TrainResult:
+    """Train one surrogate; save it to ``out`` (a .zip with the sharedenv metadata) when given.
+
+    ``vec``: "subproc" (``n_envs > 1``: SB3's SubprocVecEnv, one process per env) or "native" (all envs in this
+    process as one :mod:`sharedenv.envs.vector` env: their NMPC solves and plants batched)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     scenario = config.scenario_config()
     _set_determinism(config.seed)
-    vec_cls = SubprocVecEnv if config.n_envs > 1 else DummyVecEnv
-    venv = make_vec_env(_env_factory(config, scenario), n_envs=config.n_envs, seed=config.seed,
-                        vec_env_cls=vec_cls)
+    if vec not in ("subproc", "native"):
+        raise ValueError(f"train: vec = {vec!r}; allowed 'subproc' or 'native'")
+    if vec == "native":
+        venv = _native_vec_env(config, scenario)
+    else:
+        vec_cls = SubprocVecEnv if config.n_envs > 1 else DummyVecEnv
+        venv = make_vec_env(_env_factory(config, scenario), n_envs=config.n_envs, seed=config.seed,
+                            vec_env_cls=vec_cls)
     evaluations: list[dict[str, Any]] = []
     try:
         model = build_model(config, venv)

@@ -1,0 +1,115 @@
+"""The native vector env against single envs, in one process and one run (ratios; never asserted in tests).
+
+    .venv/bin/python benchmarks/bench_vector.py [--steps 400] [--repeats 3] [--n 16] [--train-steps 0] [--json]
+
+Cases (passive driver, action 0; autoreset included): the single env (``gym.make``, one ``step`` per call) and
+``sharedenv.make_vec(id, n)``; steps/s counts env steps, per core = per CPU second of this process
+(``time.process_time``), so other jobs on the machine do not enter the ratio. ``--train-steps K`` also times
+``sharedenv train corrective --timesteps K`` with ``--n-envs 2`` (SubprocVecEnv) and with ``--n-envs n --vec
+native`` (wall time of ``model.learn`` as the command prints it, plus the whole command).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from calibration import calibration_line
+
+import sharedenv
+from sharedenv.config import ENV_IDS
+
+
+def _single(env_id: str, steps: int, arbitration: str | None) -> tuple[float, float]:
+    kw = {"arbitration": arbitration} if arbitration else {}
+    env = gym.make(env_id, **kw)
+    env.reset(seed=0)
+    a = np.zeros(1, dtype=np.float32)
+    w0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - w0), steps / (time.process_time() - c0)
+
+
+def _vector(env_id: str, n: int, steps: int, arbitration: str | None) -> tuple[float, float]:
+    kw = {"arbitration": arbitration} if arbitration else {}
+    vec = sharedenv.make_vec(env_id, n, **kw)
+    vec.reset(seed=0)
+    a = np.zeros((n, 1), dtype=np.float32)
+    calls = max(1, steps // n)
+    w0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(calls):
+        vec.step(a)
+    return calls * n / (time.perf_counter() - w0), calls * n / (time.process_time() - c0)
+
+
+def _train(timesteps: int, extra: list[str]) -> tuple[float, float]:
+    out = Path("/tmp") / f"bench_vector_{time.time_ns()}.zip"
+    cmd = [sys.executable, "-m", "sharedenv.cli", "train", "corrective", "--timesteps", str(timesteps),
+           "--eval-every", "0", "--no-progress", "--out", str(out), *extra]
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    total = time.perf_counter() - t0
+    out.unlink(missing_ok=True)
+    m = re.search(r"in ([0-9.]+) s", res.stdout)
+    return (float(m.group(1)) if m else float("nan")), total
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=400, help="env steps per run and case (default 400)")
+    p.add_argument("--repeats", type=int, default=3, help="interleaved runs (default 3)")
+    p.add_argument("--n", type=int, default=16, help="envs of the vector env (default 16)")
+    p.add_argument("--train-steps", type=int, default=0, help="also time sharedenv train (0 = skip)")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    cal = calibration_line()
+    rows: dict[str, dict[str, list[float]]] = {}
+    cases = [(uc, arb) for uc in ("corrective", "evasive") for arb in (None, "manual")]
+    for env_id, arb in [(ENV_IDS[uc], a) for uc, a in cases]:       # warm-up: compile, caches
+        _single(env_id, 20, arb)
+        _vector(env_id, 2, 20, arb)
+    for _ in range(args.repeats):
+        for uc, arb in cases:
+            env_id = ENV_IDS[uc]
+            name = f"{uc} {arb or 'shared'}"
+            for kind, fn in (("single", lambda: _single(env_id, args.steps, arb)),
+                             (f"vector {args.n}", lambda: _vector(env_id, args.n, args.steps, arb))):
+                wall, cpu = fn()
+                r = rows.setdefault(f"{name} | {kind}", {"wall": [], "cpu": []})
+                r["wall"].append(wall)
+                r["cpu"].append(cpu)
+    result: dict[str, Any] = {"calibration": cal, "cases": {}}
+    print(cal)
+    print(f"{'case':40s} {'steps/s wall':>13s} {'steps/s per CPU s':>18s} {'ratio per core':>15s}")
+    for key, r in rows.items():
+        wall, cpu = statistics.median(r["wall"]), statistics.median(r["cpu"])
+        single = statistics.median(rows[key.split(" | ")[0] + " | single"]["cpu"])
+        result["cases"][key] = {"wall": wall, "cpu": cpu, "ratio_per_core": cpu / single}
+        print(f"{key:40s} {wall:13,.0f} {cpu:18,.0f} {cpu / single:14.2f}x")
+    if args.train_steps:
+        sub = _train(args.train_steps, ["--n-envs", "2"])
+        nat = _train(args.train_steps, ["--n-envs", str(args.n), "--vec", "native"])
+        result["train"] = {"subproc_2": sub, f"native_{args.n}": nat, "speedup_learn": sub[0] / nat[0],
+                           "speedup_command": sub[1] / nat[1]}
+        print(f"train {args.train_steps} steps: --n-envs 2 subproc learn {sub[0]:.1f} s (command {sub[1]:.1f} s); "
+              f"--n-envs {args.n} --vec native learn {nat[0]:.1f} s (command {nat[1]:.1f} s): "
+              f"{sub[0] / nat[0]:.2f}x / {sub[1] / nat[1]:.2f}x")
+    if args.json:
+        print(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()

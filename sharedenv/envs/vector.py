@@ -1,0 +1,287 @@
+"""The native vector env: N sharedenv envs stepped together in one process (``sharedenv.make_vec``).
+
+:class:`SharedControlVectorEnv` is a :class:`gymnasium.vector.VectorEnv` (a :class:`gymnasium.vector.SyncVectorEnv`
+whose ``step`` is batched). One ``step`` runs every env's tactical level (the arbitration) and world in Python,
+but the operational level and the plant of all N envs in one call each: the N NMPC solves in ONE C call
+(:func:`sharedenv.control.nmpc.solver.solve_many`, the compiled backend) and the N 1 kHz loops in ONE numba call
+(:class:`sharedenv.physics.steering.ExecutionLoopBatch`). Both run per env exactly the code of a single env, so
+the results are those of N single envs bit for bit (observations, rewards, terminations, truncations, infos and
+episode logs; tested against gymnasium's SyncVectorEnv of the same envs).
+
+Autoreset follows :class:`gymnasium.vector.AutoresetMode` (gymnasium >= 1.0): ``NEXT_STEP`` (default: the step
+after an episode ended resets that env, reward 0, not terminated), ``SAME_STEP`` (the env is reset in the step
+that ended it; ``infos["final_obs"]`` / ``infos["final_info"]`` hold the last observation and info) or
+``DISABLED`` (reset with ``reset(options={"reset_mask": ...})``). A registered ``max_episode_steps`` truncates as
+gymnasium's TimeLimit would.
+
+:class:`SB3VecEnv` adapts it to stable-baselines3's ``VecEnv`` (auto-reset in the same step,
+``infos[i]["terminal_observation"]``, ``"TimeLimit.truncated"`` and Monitor's ``infos[i]["episode"]``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from sharedenv.config import ENV_IDS
+from sharedenv.control.nmpc.solver import solve_many
+from sharedenv.envs.shared_control import CorrectiveEnv, EvasiveEnv, SharedControlEnv
+from sharedenv.physics.steering import ExecutionLoopBatch
+
+__all__ = ["SharedControlVectorEnv", "SB3VecEnv", "make_vec", "ObservationHook"]
+
+_ENV_CLASSES: dict[str, type[SharedControlEnv]] = {ENV_IDS["corrective"]: CorrectiveEnv,
+                                                   ENV_IDS["evasive"]: EvasiveEnv}
+
+ObservationHook = Callable[[int, np.ndarray, bool], np.ndarray]
+"""``hook(i, obs, reset)`` -> the observation env i's agent sees (``reset``: the first of an episode), e.g. a
+reaction-time delay line and a scaling per env; applied by :class:`SB3VecEnv`."""
+
+
+class SharedControlVectorEnv(SyncVectorEnv):
+    """``num_envs`` envs of one id with the same constructor arguments, stepped in batches (module docstring).
+
+    Args:
+        env_id: ``sharedenv/Corrective-v1`` or ``sharedenv/Evasive-v1``.
+        num_envs: number of envs (≥ 1).
+        autoreset_mode: :class:`gymnasium.vector.AutoresetMode` or its value.
+        copy: return copies of the batched observations (as SyncVectorEnv).
+        **kwargs: the env's constructor arguments (``arbitration``, ``action_mode``, ``scenario``, ...).
+    """
+
+    def __init__(self, env_id: str, num_envs: int, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                 copy: bool = True, **kwargs: Any) -> None:
+        if env_id not in _ENV_CLASSES:
+            raise ValueError(f"make_vec: env id {env_id!r}; allowed one of {sorted(_ENV_CLASSES)}")
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
+            raise ValueError(f"make_vec: num_envs = {num_envs!r}; expected an integer >= 1")
+        if kwargs.get("render_mode") == "human":
+            raise ValueError("make_vec: render_mode='human' opens one window per env; use 'rgb_array' or None")
+        cls = _ENV_CLASSES[env_id]
+        super().__init__([lambda: cls(**kwargs) for _ in range(num_envs)], copy=copy,
+                         autoreset_mode=autoreset_mode)
+        self.env_id = env_id
+        self.base_envs: list[SharedControlEnv] = self.envs  # type: ignore[assignment]
+        self._plants = ExecutionLoopBatch([env.plant for env in self.base_envs])
+        spec = gym.spec(env_id)
+        self._max_steps = spec.max_episode_steps
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._dim = int(np.prod(self.single_action_space.shape))
+
+    # -------------------------------------------------------------------------------------------- reset
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        mask = options.get("reset_mask") if options else None
+        obs, infos = super().reset(seed=seed, options=options)
+        for i in range(self.num_envs):
+            if mask is None or mask[i]:
+                self._rebind(i)
+        return obs, infos
+
+    def _rebind(self, i: int) -> None:
+        """After env i's reset (which may rebuild its plant for a new driver arm)."""
+        self._elapsed[i] = 0
+        self._plants.bind(i, self.base_envs[i].plant)
+
+    # -------------------------------------------------------------------------------------------- step
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One step of every env (autoreset per ``autoreset_mode``); the batched results and infos."""
+        results, _, finals = self._step_all(actions)
+        stacked = self._stack_infos(results[4]) if all(f is None for f in finals) else None
+        if stacked is not None:
+            return results[0], results[1], results[2], results[3], stacked
+        infos: dict[str, Any] = {}
+        for i, (info, final) in enumerate(zip(results[4], finals, strict=True)):
+            if final is not None:
+                infos = self._add_info(infos, {"final_obs": final[0], "final_info": final[1]}, i)
+            infos = self._add_info(infos, info, i)
+        return results[0], results[1], results[2], results[3], infos
+
+    def _stack_infos(self, dicts: list[dict[str, Any]]) -> dict[str, Any] | None:
+        """The batched infos of gymnasium's ``_add_info`` applied to every env in turn (same dtypes and masks),
+        built key by key when all envs report the same keys; None otherwise (then ``_add_info`` does it)."""
+        first = dicts[0]
+        keys = first.keys()
+        if any(d.keys() != keys for d in dicts):
+            return None
+        n = self.num_envs
+        out: dict[str, Any] = {}
+        for key, value in first.items():
+            values = [d[key] for d in dicts]
+            kind = type(value)
+            if kind is dict:
+                arr: Any = self._stack_infos(values)
+                if arr is None:
+                    return None
+            elif kind in (int, float, bool) or issubclass(kind, np.number):
+                arr = np.array(values, dtype=kind)
+            elif kind is np.ndarray:
+                arr = np.array(values, dtype=value.dtype)
+            else:
+                arr = np.full(n, fill_value=None, dtype=object)
+                for i, v in enumerate(values):
+                    arr[i] = v
+            out[key] = arr
+            out[f"_{key}"] = np.ones(n, dtype=np.bool_)
+        return out
+
+    def _step_all(self, actions: Any) -> tuple[tuple[Any, ...], list[int], list[tuple[Any, Any] | None]]:
+        """(obs, rewards, terminations, truncations, per-env infos), the envs reset, and per env the
+        (final observation, final info) of an episode that ended in this step under SAME_STEP (else None)."""
+        n = self.num_envs
+        acts = np.asarray(actions)
+        if acts.shape != (n, self._dim) and not (self._dim == 1 and acts.shape == (n,)):
+            raise ValueError(f"actions: expected shape ({n}, {self._dim}), got {acts.shape}")
+        acts = acts.reshape(n, self._dim)
+        if acts.dtype.kind not in "fiu" or not np.isfinite(acts).all():
+            raise ValueError(f"actions: expected finite numbers in [-1, 1], got {actions!r}")
+        mode = self.autoreset_mode
+        if mode == AutoresetMode.DISABLED and self._autoreset_envs.any():
+            raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._autoreset_envs).tolist()} ended: reset them "
+                                        "with reset(options={'reset_mask': ...}) (autoreset_mode DISABLED)")
+        envs = self.base_envs
+        infos: list[dict[str, Any]] = [{}] * n
+        finals: list[tuple[Any, Any] | None] = [None] * n
+        resets: list[int] = []
+        stepping: list[int] = []
+        for i in range(n):
+            if mode == AutoresetMode.NEXT_STEP and self._autoreset_envs[i]:
+                self._env_obs[i], infos[i] = envs[i].reset()
+                self._rebind(i)
+                self._rewards[i] = 0.0
+                self._terminations[i] = False
+                self._truncations[i] = False
+                resets.append(i)
+            else:
+                stepping.append(i)
+        begins = {i: envs[i]._step_begin(acts[i]) for i in stepping}
+        solving = [i for i in stepping if begins[i][-1] is not None]
+        sols = dict(zip(solving, solve_many([envs[i].nmpc for i in solving], [begins[i][-1] for i in solving]),
+                        strict=True))
+        ops = {i: envs[i]._operational(begins[i], sols.get(i)) for i in stepping}
+        if stepping:
+            rows = np.array(stepping, dtype=np.int64)
+            inputs = np.array([envs[i]._plant_inputs(begins[i], ops[i]) for i in stepping], dtype=np.float64)
+            outs = self._plants.advance(rows, inputs).tolist()
+        for k, i in enumerate(stepping):
+            obs, reward, term, trunc, info = envs[i]._step_end(begins[i], ops[i], tuple(outs[k]))
+            self._elapsed[i] += 1
+            if self._max_steps is not None and self._elapsed[i] >= self._max_steps:
+                trunc = True
+            self._env_obs[i], self._rewards[i], self._terminations[i], self._truncations[i] = obs, reward, term, trunc
+            infos[i] = info
+            if mode == AutoresetMode.SAME_STEP and (term or trunc):
+                finals[i] = (obs, info)
+                self._env_obs[i], infos[i] = envs[i].reset()
+                self._rebind(i)
+                resets.append(i)
+        self._observations = np.stack(self._env_obs, out=self._observations)  # type: ignore[call-overload]
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        obs_out = self._observations.copy() if self.copy else self._observations
+        results = (obs_out, self._rewards.copy(), self._terminations.copy(), self._truncations.copy(), infos)
+        return results, resets, finals
+
+
+def make_vec(env_id: str, num_envs: int, *, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+             **kwargs: Any) -> SharedControlVectorEnv:
+    """``num_envs`` envs of ``env_id`` stepped in batches in this process (:class:`SharedControlVectorEnv`)."""
+    return SharedControlVectorEnv(env_id, num_envs, autoreset_mode=autoreset_mode, **kwargs)
+
+
+def corrective_vector_entry_point(num_envs: int, **kwargs: Any) -> SharedControlVectorEnv:
+    """Gymnasium's ``vector_entry_point`` of ``sharedenv/Corrective-v1`` (``gym.make_vec``)."""
+    return SharedControlVectorEnv(ENV_IDS["corrective"], num_envs, **kwargs)
+
+
+def evasive_vector_entry_point(num_envs: int, **kwargs: Any) -> SharedControlVectorEnv:
+    """Gymnasium's ``vector_entry_point`` of ``sharedenv/Evasive-v1`` (``gym.make_vec``)."""
+    return SharedControlVectorEnv(ENV_IDS["evasive"], num_envs, **kwargs)
+
+
+try:
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv as _SB3VecEnv
+except ImportError:  # stable-baselines3 is an optional extra
+    _SB3VecEnv = object  # type: ignore[misc,assignment]
+
+
+class SB3VecEnv(_SB3VecEnv):  # type: ignore[misc,valid-type]
+    """A :class:`SharedControlVectorEnv` as a stable-baselines3 ``VecEnv`` (SAME_STEP autoreset).
+
+    ``infos[i]`` is env i's info; at an episode's end it also holds ``terminal_observation``,
+    ``TimeLimit.truncated`` and ``episode`` = {"r": return, "l": length, "t": wall time since start [s]} as
+    SB3's Monitor writes it. ``observation_hook`` (see :data:`ObservationHook`) maps each env's observation,
+    e.g. to a delayed and scaled percept, with ``observation_space`` its space.
+    """
+
+    def __init__(self, venv: SharedControlVectorEnv, observation_hook: ObservationHook | None = None,
+                 observation_space: gym.spaces.Space[Any] | None = None) -> None:
+        if _SB3VecEnv is object:
+            raise ImportError("SB3VecEnv needs stable-baselines3 (pip install 'sharedenv[rl]')")
+        if venv.autoreset_mode != AutoresetMode.SAME_STEP:
+            raise ValueError("SB3VecEnv: the vector env needs autoreset_mode SAME_STEP")
+        self.venv = venv
+        self._hook = observation_hook
+        super().__init__(venv.num_envs, observation_space or venv.single_observation_space,
+                         venv.single_action_space)
+        self._actions: np.ndarray | None = None
+        self._returns = np.zeros(venv.num_envs)
+        self._lengths = np.zeros(venv.num_envs, dtype=np.int64)
+        self._t0 = time.time()
+
+    def _see(self, i: int, obs: np.ndarray, reset: bool) -> np.ndarray:
+        return obs if self._hook is None else self._hook(i, obs, reset)
+
+    def reset(self) -> np.ndarray:
+        obs, infos = self.venv.reset(seed=list(self._seeds))
+        self._reset_seeds()
+        self._reset_options()
+        self._returns[:] = 0.0
+        self._lengths[:] = 0
+        self.reset_infos = [{k: infos[k][i] for k in infos if not k.startswith("_")} for i in range(self.num_envs)]
+        return np.stack([self._see(i, obs[i], True) for i in range(self.num_envs)])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        results, resets, finals = self.venv._step_all(self._actions)
+        obs, rewards, terms, truncs, infos = results
+        self._returns += rewards
+        self._lengths += 1
+        seen = []
+        for i in range(self.num_envs):
+            final = finals[i]
+            if final is not None:
+                info = dict(final[1])
+                info["terminal_observation"] = self._see(i, final[0], False)
+                info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
+                info["episode"] = {"r": round(float(self._returns[i]), 6), "l": int(self._lengths[i]),
+                                   "t": round(time.time() - self._t0, 6)}
+                infos[i] = info
+                self._returns[i] = 0.0
+                self._lengths[i] = 0
+            seen.append(self._see(i, obs[i], i in resets))
+        return np.stack(seen), rewards.astype(np.float32), terms | truncs, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self.venv.base_envs[i], attr_name) for i in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        for i in self._get_indices(indices):
+            setattr(self.venv.base_envs[i], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
+                   ) -> list[Any]:
+        return [getattr(self.venv.base_envs[i], method_name)(*method_args, **method_kwargs)
+                for i in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
