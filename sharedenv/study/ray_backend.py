@@ -30,7 +30,7 @@ from typing import Any
 
 from sharedenv.study.digest import code_digest
 from sharedenv.study.jobs import Batch, EpisodeResult, StudyConfigError
-from sharedenv.study.run import Backend, run_batch
+from sharedenv.study.run import Backend, LocalPool, run_batch
 
 __all__ = ["RayBackend", "RayAddressError", "default_batch_size", "select_backend"]
 
@@ -192,13 +192,15 @@ class RayBackend:
 @contextlib.contextmanager
 def select_backend(name: str, address: str | None, workers: int, n_jobs: int,
                    batch_size: int | None = None) -> Iterator[tuple[Backend | None, int]]:
-    """``(backend, batch_size)`` for ``run_study``: ``local`` -> (None, 1) (the default local pool);
+    """``(backend, batch_size)`` for ``run_study``: ``local`` -> a :class:`sharedenv.study.run.LocalPool` (one
+    worker pool for the whole command) and 1;
     ``ray`` -> a started :class:`RayBackend` (local instance with ``workers`` CPUs, or ``address``) and a
     batch size (:func:`default_batch_size` over the cluster's CPUs unless given), closed on exit."""
     if name == "local":
         if address is not None:
             raise ValueError("--address needs --backend ray")
-        yield None, batch_size or 1
+        with LocalPool() as pool:
+            yield pool, batch_size or 1
         return
     if name != "ray":
         raise ValueError(f"backend {name!r}; allowed 'local' or 'ray'")

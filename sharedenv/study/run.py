@@ -38,6 +38,7 @@ import json
 import multiprocessing
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -58,7 +59,8 @@ from sharedenv.study.report import EpisodeRecord, write_report
 from sharedenv.study.storage import _load, _store
 from sharedenv.world.scenario import ScenarioConfig
 
-__all__ = ["StudyResult", "Backend", "run_episode", "run_batch", "local_backend", "run_study", "kpi_table"]
+__all__ = ["StudyResult", "Backend", "LocalPool", "run_episode", "run_batch", "local_backend", "run_study",
+           "kpi_table"]
 
 
 _ENV_CACHE: dict[tuple[str, str, str, str], Any] = {}
@@ -112,27 +114,78 @@ def run_batch(batch: Batch) -> list[EpisodeResult]:
     return out
 
 
+_REPORT_LOCK = threading.Lock()
+
 Backend = Callable[[Sequence[Batch], int], Iterator[list[EpisodeResult]]]
 """A backend runs :func:`run_batch` on every batch with up to ``workers`` workers and yields each batch's
 results as soon as they are done (in any order)."""
 
 
-def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
-    """Run batches in this process (workers = 1) or in a ``spawn`` process pool."""
-    if workers <= 1 or len(batches) <= 1:
-        for b in batches:
-            yield run_batch(b)
-        return
-    ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(batches)), mp_context=ctx, initializer=_ignore_sigint)
-    try:
+class LocalPool:
+    """The local backend: one ``spawn`` process pool for the whole command (a sweep's studies share it).
+
+    Created on first use with ``workers`` processes and kept until :meth:`close` (or the ``with`` block ends),
+    so the workers import sharedenv, load the compiled kernels and build their envs once per command, not once
+    per study. ``workers <= 1`` (or a single batch) runs in this process. Thread-safe: a sweep's rows run
+    concurrently, their batches interleaved in the one pool (``concurrent`` = True tells :mod:`sharedenv.study.sweep`).
+    """
+
+    concurrent = True
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._size = 0
+        self._lock = threading.Lock()
+
+    def _executor(self, workers: int) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                ctx = multiprocessing.get_context("spawn")
+                self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+                self._size = workers
+            return self._pool
+
+    def __call__(self, batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
+        if workers <= 1 or (len(batches) <= 1 and self._pool is None):
+            for b in batches:
+                yield run_batch(b)
+            return
+        pool = self._executor(workers)
         pending = {pool.submit(run_batch, b) for b in batches}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                yield fut.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+    def close(self) -> None:
+        """Stop the worker processes (queued batches are cancelled)."""
+        with self._lock:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+                self._pool = None
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
+    """Run batches in this process (workers = 1) or in a ``spawn`` process pool that lives for this call."""
+    with LocalPool() as pool:
+        yield from pool(batches, workers)
+
+
+def _worker_init() -> None:
+    """Pool-worker initializer: ignore Ctrl-C (the main process stops the pool) and load the env code and its
+    compiled kernels before the first batch arrives."""
+    _ignore_sigint()
+    import sharedenv.envs.shared_control  # noqa: F401
 
 
 def _ignore_sigint() -> None:
@@ -240,7 +293,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
                for c in config.conditions}
     trace_job = _trace_job(config, jobs, kpis_of)
     trace = EpisodeLog.load(root / f"{trace_job.stem}.npz")
-    paths = write_report(records, config.use_case, out, trace=trace, config=kpi)
+    with _REPORT_LOCK:     # matplotlib is not thread-safe: a sweep's concurrent rows report one at a time
+        paths = write_report(records, config.use_case, out, trace=trace, config=kpi)
     kpis = json.loads(paths["kpis"].read_text(encoding="utf-8"))
     paths["study"] = out / "study.json"
     ms = np.concatenate(solve_ms) if solve_ms else np.zeros(0)

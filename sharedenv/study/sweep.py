@@ -39,6 +39,7 @@ name, so the table is deterministic (byte-identical for any backend, worker coun
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
@@ -49,6 +50,7 @@ import sys
 import tomllib
 import zlib
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +61,7 @@ from sharedenv.files import write_atomic
 from sharedenv.kpi import USE_CASES
 from sharedenv.study.jobs import StudyConfig, StudyConfigError, make_jobs
 from sharedenv.study.report import EpisodeRecord
-from sharedenv.study.run import Backend, run_study
+from sharedenv.study.run import Backend, LocalPool, run_study
 from sharedenv.study.stats import bootstrap_ci, wilson
 
 __all__ = ["SweepError", "Variant", "Population", "ScenarioVariant", "Row", "SweepConfig", "load_sweep",
@@ -425,16 +427,32 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], use_case: str, path: Path) -> 
 def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: Backend | None = None,
               batch_size: int = 1, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) every row's study, then write sweep.md / .csv / .json / .png; return the sweep.json
-    document (``rows`` in grid order)."""
+    document (``rows`` in grid order).
+
+    All rows share one backend. With the local backend (default: one :class:`sharedenv.study.run.LocalPool` for
+    the whole sweep) and ``workers > 1`` the rows run concurrently, their episodes interleaved in the one
+    worker pool; every row's files are the same as when run alone (a study is a pure function of its config).
+    """
     out = Path(out)
-    rows = []
-    for row in config.rows():
-        study = config.study_config(row, out / "studies" / row.name, workers)
+    with contextlib.ExitStack() as stack:
+        if backend is None:
+            backend = stack.enter_context(LocalPool())
+        studies = [(row, config.study_config(row, out / "studies" / row.name, workers)) for row in config.rows()]
         if progress:
-            print(f"sweep row {row.name}: {len(make_jobs(study))} episodes -> {study.out}", file=sys.stderr)
-        result = run_study(study, progress=progress, backend=backend, batch_size=batch_size)
-        rows.append(row_summary(row, result.records[row.variant.condition], config.use_case,
-                                config.confidence, config.bootstrap, config.seed))
+            for row, study in studies:
+                print(f"sweep row {row.name}: {len(make_jobs(study))} episodes -> {study.out}", file=sys.stderr)
+        concurrent = bool(getattr(backend, "concurrent", False)) and workers > 1 and len(studies) > 1
+        if concurrent:
+            assert isinstance(backend, LocalPool)
+            backend._executor(workers)       # one pool before the rows start, so no row runs in this process
+            with ThreadPoolExecutor(max_workers=len(studies)) as rows_pool:
+                futures = [rows_pool.submit(run_study, study, False, backend, batch_size) for _, study in studies]
+                results = [f.result() for f in futures]
+        else:
+            results = [run_study(study, progress=progress, backend=backend, batch_size=batch_size)
+                       for _, study in studies]
+    rows = [row_summary(row, result.records[row.variant.condition], config.use_case, config.confidence,
+                        config.bootstrap, config.seed) for (row, _), result in zip(studies, results, strict=True)]
     cols = COLUMNS[config.use_case]
     doc = {"use_case": config.use_case, "sweep": config.as_dict(), "columns": cols,
            "rows": [{k: _json_value(r[k]) for k in cols} for r in rows]}

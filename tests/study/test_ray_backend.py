@@ -153,8 +153,10 @@ def test_cli_address_needs_the_ray_backend(capsys, tmp_path):
 
 
 def test_select_backend_local_starts_no_ray_and_rejects_unknown_names():
+    from sharedenv.study.run import LocalPool
+
     with select_backend("local", None, 2, 10) as (backend, size):
-        assert backend is None and size == 1
+        assert isinstance(backend, LocalPool) and size == 1
     with pytest.raises(ValueError, match="allowed 'local' or 'ray'"), select_backend("dask", None, 2, 10):
         pass
     with pytest.raises(TypeError, match="task"):

@@ -179,6 +179,23 @@ def swept(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("sweep")
+def test_concurrent_rows_on_one_pool_give_the_same_bytes(swept, tmp_path):
+    """workers = 2: one worker pool for the sweep, its rows run concurrently; every file that is a result
+    (sweep.json, each row's kpis.json) is byte-identical to the in-process run."""
+    from sharedenv.study.run import LocalPool
+
+    out, _, path = swept
+    with LocalPool() as pool:
+        run_sweep(load_sweep(path), tmp_path / "out", workers=2, backend=pool, progress=False)
+        assert pool._pool is not None and pool._size == 2       # one pool served all three rows
+    assert (tmp_path / "out" / "sweep.json").read_bytes() == (out / "sweep.json").read_bytes()
+    for row in ("baseline", "fixed_0", "fixed_6"):
+        a = (tmp_path / "out" / "studies" / row / "kpis.json").read_bytes()
+        assert a == (out / "studies" / row / "kpis.json").read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("sweep")
 def test_the_table_has_one_row_per_variant_with_the_expected_columns(swept):
     out, doc, _ = swept
     assert [r["row"] for r in doc["rows"]] == ["baseline", "fixed_0", "fixed_6"]
