@@ -6,8 +6,12 @@ The study: evasive, ``--drivers`` × ``--events`` × {baseline, shared}, ``--dur
 into a fresh folder (nothing resumed). Measured, each as the wall time of ``run_study`` (reports included):
 
 * ``local-1 cold`` / ``warm``: in-process, the first run (builds the envs) and later runs (envs cached in
-  the process); ``local-2``: the ``spawn`` pool with 2 workers (a new pool per study: pays the workers'
-  start-up, imports and env construction, ≈ 3-4 s each, every time);
+  the process); ``local-2``: ``local_backend`` with 2 workers (a pool that lives for one study: pays the
+  workers' start-up, imports and env construction every time);
+* ``local-2 pool cold`` / ``warm``: one :class:`sharedenv.study.run.LocalPool` with 2 workers kept for two
+  studies, as ``sharedenv sweep`` / ``study`` keep it for the whole command (the second study pays no
+  start-up); ``2 vs 1 workers`` = local-1 warm / local-2 pool warm. Worker start-up: an empty batch's round
+  trip on a fresh pool (spawn + import + kernels) and on the warm pool;
 * ``ray-2 cold``: a fresh local Ray instance with 2 CPUs, the study's first run (workers start, import,
   build envs); the ``ray.init`` time is reported separately;
 * ``ray-2 warm``: the same study again on the same instance (workers and their envs reused, as in a sweep,
@@ -36,7 +40,7 @@ from calibration import calibration_line
 
 from sharedenv.study.jobs import Batch, StudyConfig, make_jobs
 from sharedenv.study.ray_backend import RayBackend, default_batch_size
-from sharedenv.study.run import run_batch, run_study
+from sharedenv.study.run import LocalPool, run_batch, run_study
 
 
 def _study(out: Path, workers: int, args: argparse.Namespace) -> StudyConfig:
@@ -75,6 +79,17 @@ def main() -> None:
         for name, workers in (("local-1 warm", 1), ("local-2", 2)):
             k += 1
             record(name, *_timed(_study(root / f"r{k}", workers, args)))
+        empty = Batch("evasive", _study(root / "x", 2, args).scenario_config(), "angle", ())
+        with LocalPool() as pool:
+            t0 = time.perf_counter()
+            list(pool([empty] * 2, 2))
+            times.setdefault("pool start-up", []).append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            list(pool([empty] * 2, 2))
+            times.setdefault("pool warm round trip", []).append(time.perf_counter() - t0)
+            for phase in ("cold", "warm"):
+                k += 1
+                record(f"local-2 pool {phase}", *_timed(_study(root / f"r{k}", 2, args), backend=pool))
         backend = RayBackend(num_cpus=2, log_to_driver=False)
         t0 = time.perf_counter()
         backend.start(2)
@@ -85,8 +100,6 @@ def main() -> None:
             cfg = _study(root / f"r{k}", 2, args)
             record(f"ray-2 {phase}", *_timed(cfg, backend=backend, batch_size=size))
         # the per-task round trip of the Ray path: empty batches (same scenario payload, no episodes)
-        config = _study(root / "x", 2, args)
-        empty = Batch("evasive", config.scenario_config(), "angle", ())
         list(backend([empty] * 20, 2))
         t0 = time.perf_counter()
         list(backend([empty] * 200, 2))
@@ -98,12 +111,16 @@ def main() -> None:
     shutil.rmtree(root, ignore_errors=True)
     med = {name: statistics.median(v) for name, v in times.items()}
     rows = {name: {"seconds": med[name], "episodes_per_s": n / med[name]}
-            for name in ("local-1 cold", "local-1 warm", "local-2", "ray-2 cold", "ray-2 warm")}
+            for name in ("local-1 cold", "local-1 warm", "local-2", "local-2 pool cold", "local-2 pool warm",
+                         "ray-2 cold", "ray-2 warm")}
     out = {"episodes": n, "duration_s": args.duration, "batch_size": default_batch_size(n, 2),
            "ray_init_s": med["ray.init"], "ray_task_round_trip_ms": 1e3 * med["task round trip"],
            "ray_overhead_per_episode_ms": 1e3 * med["task round trip"] / default_batch_size(n, 2),
            "episode_result_kib": result_bytes / 1024, "backends": rows, "repeats": args.repeats,
-           "kpis_identical": len(digests) == 1, "load_average": os.getloadavg()}
+           "kpis_identical": len(digests) == 1, "load_average": os.getloadavg(),
+           "pool_start_up_s": med["pool start-up"], "pool_warm_round_trip_s": med["pool warm round trip"],
+           "speedup_2_vs_1_workers": med["local-1 warm"] / med["local-2 pool warm"],
+           "local_pool_vs_warm_ray": med["local-2 pool warm"] / med["ray-2 warm"], "calibration": calibration_line()}
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -112,6 +129,9 @@ def main() -> None:
     print(f"{'backend':<13} {'run_study [s]':>14} {'episodes/s':>11}")
     for name, r in rows.items():
         print(f"{name:<13} {r['seconds']:>14.2f} {r['episodes_per_s']:>11.2f}")
+    print(f"2 vs 1 workers (local-1 warm / local-2 pool warm): {out['speedup_2_vs_1_workers']:.2f}x; local pool warm "
+          f"/ Ray warm: {out['local_pool_vs_warm_ray']:.2f}; pool start-up (2 workers, empty batches) "
+          f"{out['pool_start_up_s']:.2f} s, on the warm pool {out['pool_warm_round_trip_s'] * 1e3:.1f} ms")
     print(f"ray.init (local instance, 2 CPUs): {out['ray_init_s']:.1f} s; task round trip "
           f"{out['ray_task_round_trip_ms']:.2f} ms; batch size {out['batch_size']} -> "
           f"{out['ray_overhead_per_episode_ms']:.2f} ms per episode; an episode result is "

@@ -36,7 +36,7 @@ from sharedenv.control.nmpc.model import (
     P_Y,
     lane_local_state,
 )
-from sharedenv.control.nmpc.solver import SharedSteeringNMPC
+from sharedenv.control.nmpc.solver import SharedSteeringNMPC, solve_many
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "nmpc_golden_corrective.npz"
 TOL = 1e-6
@@ -434,3 +434,64 @@ def test_execution_bound_keeps_a_rate_limited_ramp_down_and_is_lambda_otherwise(
     x0[P_T] = float("nan")                      # a fallback carries its bound too
     bad = nmpc.solve(x0, 3.0)
     assert bad.status in (1, 2) and math.isfinite(bad.execution_bound) and bad.execution_bound >= 3.0
+
+
+def _random_problem(rng: np.random.Generator, cfg: NmpcConfig) -> tuple:
+    x0 = np.zeros(NX)
+    x0[P_VX] = rng.uniform(15.0, 30.0)
+    x0[P_EY] = rng.normal(0.0, 1.0)
+    x0[P_EPSI] = rng.normal(0.0, 0.05)
+    x0[P_T] = rng.normal(0.0, 3.0)
+    upper = np.full(cfg.N + 1, cfg.ey_max) if rng.random() < 0.7 else np.full(cfg.N + 1, rng.uniform(-1.5, 0.5))
+    bad = rng.random() < 0.05                                 # now and then an input the solve must refuse
+    if bad:
+        x0[P_R] = math.nan
+    return x0, float(rng.uniform(0.0, 14.0)), upper, None, rng.normal(0.0, 2e-3, cfg.N + 1)
+
+
+def _same_solution(a, b) -> bool:
+    return (a.torque == b.torque and a.torque_start == b.torque_start and a.torque_rate == b.torque_rate
+            and a.status == b.status and a.iterations == b.iterations and a.execution_bound == b.execution_bound
+            and np.array_equal(a.predicted, b.predicted, equal_nan=True))
+
+
+@pytest.mark.parametrize("cfg", [CORRECTIVE_NMPC, EVASIVE_NMPC], ids=["corrective", "evasive"])
+def test_one_call_c_solve_and_batch_equal_the_python_path_bit_for_bit(cfg):
+    """The fused C entry (the default compiled path) and the batched entry reproduce the step-by-step Python
+    path exactly: solutions, warm starts, fallbacks and QP iteration counts over a closed sequence of problems."""
+    fused, stepwise = SharedSteeringNMPC(cfg), SharedSteeringNMPC(cfg)
+    if fused._fused is None:
+        pytest.skip("no compiled backend or no bit-compatible BLAS: the Python path is the only one")
+    stepwise._fused = None
+    batch = [SharedSteeringNMPC(cfg) for _ in range(3)]
+    singles = [SharedSteeringNMPC(cfg) for _ in range(3)]
+    rng = np.random.default_rng(42)
+    for _ in range(60):
+        prob = _random_problem(rng, cfg)
+        a, b = fused.solve(*prob), stepwise.solve(*prob)
+        assert _same_solution(a, b)
+        assert np.array_equal(fused._ubar, stepwise._ubar) and fused.failures == stepwise.failures
+        assert fused.last_qp_iterations == stepwise.last_qp_iterations
+        probs = [_random_problem(rng, cfg) for _ in batch]
+        many = solve_many(batch, probs)
+        for c, s, p, m in zip(singles, batch, probs, many, strict=True):
+            assert _same_solution(c.solve(*p), m) and np.array_equal(c._ubar, s._ubar)
+    assert fused.failures > 0                 # the refused inputs took the fallback in both paths
+
+
+def test_one_call_c_solve_reports_qp_failures(rti):
+    """A QP that never converges (iteration limit 0) fails inside the C entry: the fallback follows, counted."""
+    if rti._fused is None:
+        pytest.skip("no fused C solve")
+    x0 = np.zeros(NX)
+    x0[P_VX] = 25.0
+    rti.reset()
+    failures = rti.failures
+    old = rti._daqp.settings.iter_limit
+    rti._daqp.settings.iter_limit = 0
+    try:
+        sol = rti.solve(x0, 8.0)
+    finally:
+        rti._daqp.settings.iter_limit = old
+    assert sol.status == 1 and rti.failures == failures + 1 and rti._fused.result[0] == 3.0
+    rti.reset()

@@ -214,3 +214,31 @@ def test_numba_cache_key_tracks_vehicle_source() -> None:
     for kernel in (steering._advance_kernel, steering._simulate_kernel, steering._vehicle_terms_kernel):
         cells = [c.cell_contents for c in kernel.py_func.__closure__]
         assert cells == [key]
+
+
+def test_batched_loops_equal_single_loops_bit_for_bit():
+    """ExecutionLoopBatch: the same compiled period per loop, so states and torques equal ExecutionLoop.advance
+    exactly; loops keep their own parameters (here two driver arms) and only the selected rows move."""
+    from sharedenv.config import ArmParams
+    from sharedenv.physics.steering import ExecutionLoopBatch
+
+    cfgs = [PlantConfig(), PlantConfig(arm=ArmParams(K_arm=20.0, B_arm=1.0)), PlantConfig()]
+    single = [ExecutionLoop(c) for c in cfgs]
+    batched = [ExecutionLoop(c) for c in cfgs]
+    for loop in single + batched:
+        loop.reset(1.0, 2.0, 0.1, 22.0)
+    batch = ExecutionLoopBatch(batched)
+    rng = np.random.default_rng(5)
+    for step in range(120):
+        rows = np.array([0, 2] if step % 3 == 0 else [0, 1, 2], dtype=np.int64)
+        inputs = np.column_stack([rng.normal(0, 3, len(rows)), rng.normal(0, 3, len(rows)),
+                                  rng.uniform(0, 12, len(rows)), rng.normal(0, 0.3, len(rows)),
+                                  rng.integers(0, 2, len(rows)).astype(float), rng.normal(0, 1, len(rows))])
+        out = batch.advance(rows, inputs)
+        for k, i in enumerate(rows):
+            u = inputs[k]
+            assert single[i].advance(u[0], u[1], u[2], u[3], int(u[4]), u[5]) == tuple(out[k])
+        assert all(np.array_equal(s.state, b.state) for s, b in zip(single, batched, strict=True))
+    assert batched[1].state.base is batch.states
+    with pytest.raises(ValueError, match="input_mode"):
+        batch.advance(np.array([0], dtype=np.int64), np.array([[0.0, 0.0, 1.0, 0.0, 2.0, 0.0]]))

@@ -259,7 +259,7 @@ typedef struct {{
 }} nmpc_job;
 
 static void cold_set(int* sense) {{
-  for (int i = 0; i < N + MT; ++i) sense[i] = 0;
+  for (int i = 0; i < MT; ++i) sense[i] = 0;
   for (int i = N; i < NV; ++i) sense[i] = 3;
 }}
 
@@ -282,7 +282,7 @@ static int solve_one(nmpc_job* j) {{
     j->daqp(j->res, j->qp, j->settings);
     flag = r->exitflag; iters += r->iter;
     if (flag != 1 && flag != 2) {{
-      for (int i = 0; i < N + MT; ++i) j->sense[i] = 0;
+      for (int i = 0; i < MT; ++i) j->sense[i] = 0;
       j->daqp(j->res, j->qp, j->settings);
       flag = r->exitflag; iters += r->iter;
     }}

@@ -255,7 +255,7 @@ class SharedSteeringNMPC:
         """The NmpcSolution of a finished C solve (or the fallback it asks for); the solve time is the time since
         ``t0`` divided by ``share`` (the number of solves of one batched call)."""
         code, torque, rate, T0, iters = fused.result.tolist()
-        if code >= 3.0:                       # the QP solver ran
+        if code == 0.0 or code >= 3.0:        # the QP solver ran
             self.last_qp_iterations = int(iters)
         if code != 0.0:
             return self._fallback(xa, lam, t0)
