@@ -84,9 +84,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for uc, arb in cases:
             env_id = ENV_IDS[uc]
             name = f"{uc} {arb or 'shared'}"
-            for kind, fn in (("single", lambda: _single(env_id, args.steps, arb)),
-                             (f"vector {args.n}", lambda: _vector(env_id, args.n, args.steps, arb))):
-                wall, cpu = fn()
+            for kind in ("single", f"vector {args.n}"):
+                wall, cpu = (_single(env_id, args.steps, arb) if kind == "single"
+                             else _vector(env_id, args.n, args.steps, arb))
                 r = rows.setdefault(f"{name} | {kind}", {"wall": [], "cpu": []})
                 r["wall"].append(wall)
                 r["cpu"].append(cpu)

@@ -71,7 +71,10 @@ class SharedControlVectorEnv(SyncVectorEnv):
         spec = gym.spec(env_id)
         self._max_steps = spec.max_episode_steps
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
-        self._dim = int(np.prod(self.single_action_space.shape))
+        shape = self.single_action_space.shape
+        assert shape is not None
+        self._dim = int(np.prod(shape))
+        self._obs_list: list[Any] = self._env_obs
 
     # -------------------------------------------------------------------------------------------- reset
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -151,7 +154,7 @@ class SharedControlVectorEnv(SyncVectorEnv):
         stepping: list[int] = []
         for i in range(n):
             if mode == AutoresetMode.NEXT_STEP and self._autoreset_envs[i]:
-                self._env_obs[i], infos[i] = envs[i].reset()
+                self._obs_list[i], infos[i] = envs[i].reset()
                 self._rebind(i)
                 self._rewards[i] = 0.0
                 self._terminations[i] = False
@@ -173,14 +176,14 @@ class SharedControlVectorEnv(SyncVectorEnv):
             self._elapsed[i] += 1
             if self._max_steps is not None and self._elapsed[i] >= self._max_steps:
                 trunc = True
-            self._env_obs[i], self._rewards[i], self._terminations[i], self._truncations[i] = obs, reward, term, trunc
+            self._obs_list[i], self._rewards[i], self._terminations[i], self._truncations[i] = obs, reward, term, trunc
             infos[i] = info
             if mode == AutoresetMode.SAME_STEP and (term or trunc):
                 finals[i] = (obs, info)
-                self._env_obs[i], infos[i] = envs[i].reset()
+                self._obs_list[i], infos[i] = envs[i].reset()
                 self._rebind(i)
                 resets.append(i)
-        self._observations = np.stack(self._env_obs, out=self._observations)  # type: ignore[call-overload]
+        self._observations = np.stack(self._obs_list, out=self._observations)
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
         obs_out = self._observations.copy() if self.copy else self._observations
         results = (obs_out, self._rewards.copy(), self._terminations.copy(), self._truncations.copy(), infos)

@@ -115,7 +115,7 @@ def numpy_dgemv() -> int | None:
     libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
     for path in libs:
         try:
-            fn = ctypes.cast(getattr(ctypes.CDLL(path), "scipy_cblas_dgemv64_"), ctypes.c_void_p).value
+            fn = ctypes.cast(ctypes.CDLL(path).scipy_cblas_dgemv64_, ctypes.c_void_p).value
         except (OSError, AttributeError):
             continue
         if fn is not None and _matches_numpy(_GEMV(fn)):
