@@ -17,10 +17,15 @@ __all__ = ["VehicleParams", "__version__", "make_vec"]
 def make_vec(env_id: str, num_envs: int, **kwargs: Any) -> Any:
     """``num_envs`` envs of ``env_id`` stepped in batches in one process: the native
     :class:`gymnasium.vector.VectorEnv` of :mod:`sharedenv.envs.vector` (``autoreset_mode`` and the env's
-    constructor arguments as keywords). ``gymnasium.make_vec(env_id, num_envs)`` makes the same."""
-    from sharedenv.envs.vector import make_vec as _make_vec
+    constructor arguments as keywords), through the ids' registered vector entry point
+    (``gymnasium.make_vec(env_id, num_envs)`` makes the same)."""
+    import gymnasium as gym
 
-    return _make_vec(env_id, num_envs, **kwargs)
+    from sharedenv.config import ENV_IDS
+
+    if env_id not in ENV_IDS.values():
+        raise ValueError(f"make_vec: env id {env_id!r}; allowed one of {sorted(ENV_IDS.values())}")
+    return gym.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", **kwargs)
 
 
 def _register() -> None:

@@ -51,11 +51,13 @@ class SharedControlVectorEnv(SyncVectorEnv):
         num_envs: number of envs (≥ 1).
         autoreset_mode: :class:`gymnasium.vector.AutoresetMode` or its value.
         copy: return copies of the batched observations (as SyncVectorEnv).
+        max_episode_steps: truncate an episode after this many steps, as gymnasium's TimeLimit (default: the
+            registered spec's; None there: the scenario's duration alone ends episodes).
         **kwargs: the env's constructor arguments (``arbitration``, ``action_mode``, ``scenario``, ...).
     """
 
     def __init__(self, env_id: str, num_envs: int, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-                 copy: bool = True, **kwargs: Any) -> None:
+                 copy: bool = True, max_episode_steps: int | None = None, **kwargs: Any) -> None:
         if env_id not in _ENV_CLASSES:
             raise ValueError(f"make_vec: env id {env_id!r}; allowed one of {sorted(_ENV_CLASSES)}")
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
@@ -68,8 +70,7 @@ class SharedControlVectorEnv(SyncVectorEnv):
         self.env_id = env_id
         self.base_envs: list[SharedControlEnv] = self.envs  # type: ignore[assignment]
         self._plants = ExecutionLoopBatch([env.plant for env in self.base_envs])
-        spec = gym.spec(env_id)
-        self._max_steps = spec.max_episode_steps
+        self._max_steps = max_episode_steps if max_episode_steps is not None else gym.spec(env_id).max_episode_steps
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         shape = self.single_action_space.shape
         assert shape is not None
