@@ -10,10 +10,26 @@ same step.
 
 from __future__ import annotations
 
+from typing import Any
+
 from sharedenv.config import VehicleParams
 
 __version__ = "0.1.0"
-__all__ = ["VehicleParams", "__version__"]
+__all__ = ["VehicleParams", "__version__", "make_vec"]
+
+
+def make_vec(env_id: str, num_envs: int, **kwargs: Any) -> Any:
+    """``num_envs`` envs of ``env_id`` stepped in batches in one process: the native
+    :class:`gymnasium.vector.VectorEnv` of :mod:`sharedenv.envs.vector` (``autoreset_mode`` and the env's
+    constructor arguments as keywords), through the ids' registered vector entry point
+    (``gymnasium.make_vec(env_id, num_envs)`` makes the same)."""
+    import gymnasium as gym
+
+    from sharedenv.config import ENV_IDS
+
+    if env_id not in ENV_IDS.values():
+        raise ValueError(f"make_vec: env id {env_id!r}; allowed one of {sorted(ENV_IDS.values())}")
+    return gym.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", **kwargs)
 
 
 def declared_episode_steps(use_case: str) -> int:
@@ -39,7 +55,8 @@ def _register() -> None:
         entry = f"sharedenv.envs.shared_control:{use_case.capitalize()}Env"
         if env_id not in registry:
             register(id=env_id, entry_point=entry, disable_env_checker=False,
-                     max_episode_steps=declared_episode_steps(use_case))
+                     max_episode_steps=declared_episode_steps(use_case),
+                     vector_entry_point=f"sharedenv.envs.vector:{use_case}_vector_entry_point")
 
 
 _register()

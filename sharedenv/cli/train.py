@@ -36,6 +36,9 @@ def add_parser(subparsers: Any) -> None:
                    help="seed (torch, numpy, envs; default: the config's)")
     p.add_argument("--n-envs", type=int_at_least(1, 256), default=None, metavar="K",
                    help="parallel envs (> 1: SubprocVecEnv; default: the config's)")
+    p.add_argument("--vec", choices=("subproc", "native"), default="subproc",
+                   help="how --n-envs envs run: subproc (one process each, default) or native (one batched "
+                        "vector env in this process)")
     p.add_argument("--arbitration", default=None, metavar="NAME",
                    help="arbitration variant during training (default: the config's, manual)")
     p.add_argument("--reaction-time", type=float_in(0.0, 5.0), default=None, metavar="S",
@@ -72,7 +75,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"sharedenv train: error: {exc}", file=sys.stderr)
         return 2
     command = _command(args, out)
-    result = train(config, out, progress=not args.no_progress, verbose=True, command=command)
+    result = train(config, out, progress=not args.no_progress, verbose=True, command=command, vec=args.vec)
     assert result.path is not None
     final = result.evaluations[-1] if result.evaluations else None
     done = int(result.model.num_timesteps)
@@ -92,7 +95,7 @@ def _command(args: argparse.Namespace, out: Path) -> str:
     for flag, value in (("--algo", args.algo), ("--config", args.config), ("--timesteps", args.timesteps),
                         ("--seed", args.seed), ("--n-envs", args.n_envs), ("--arbitration", args.arbitration),
                         ("--reaction-time", args.reaction_time), ("--eval-every", args.eval_every),
-                        ("--out", out)):
+                        ("--vec", args.vec if args.vec != "subproc" else None), ("--out", out)):
         if value is not None:
             parts += [flag, str(value)]
     return " ".join(shlex.quote(p) for p in parts)
