@@ -176,7 +176,10 @@ def _build(sources: list[Path], tmp: Path, L: _Layout, cfg: NmpcConfig, vehicle:
     except (OSError, subprocess.SubprocessError) as exc:
         return f"gcc failed ({type(exc).__name__})"
     p = _selftest_input(cfg, L)
-    got = _CKernel(so, L).answer(p)
+    try:
+        got = _CKernel(so, L).answer(p)
+    except (OSError, AttributeError) as exc:
+        return f"the freshly built kernel cannot be loaded ({exc})"
     want = _build_qp_function(cfg, vehicle, steering)(p).full().ravel()
     if got is None or not np.all(np.abs(got - want) <= _SELFTEST_RTOL * np.maximum(1.0, np.abs(want))):
         return "the freshly built kernel failed its self-test against the casadi QP build"
@@ -201,8 +204,11 @@ def load_kernel(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParam
         lib, manifest = folder / f"sharedenv_nmpc_{key}.so", folder / f"sharedenv_nmpc_{key}.json"
         answer = _verified_entry(lib, manifest)
         if answer is not None:
-            kernel = _CKernel(lib, L)
-            got = kernel.answer(_selftest_input(cfg, L))
+            try:
+                kernel = _CKernel(lib, L)
+                got = kernel.answer(_selftest_input(cfg, L))
+            except (OSError, AttributeError):          # not loadable, or an entry point missing: not our kernel
+                got = None
             if got is not None and _sha256(got.tobytes()) == answer:
                 return kernel
             for f in (manifest, lib):               # a kernel that fails its self-test is never used again
