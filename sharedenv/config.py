@@ -25,6 +25,7 @@ __all__ = [
     "ACTION_MODES",
     "ENV_VERSION",
     "ENV_IDS",
+    "ARBITRATION_ENV_IDS",
     "ConfigError",
     "VehicleParams",
     "SteeringParams",
@@ -57,6 +58,10 @@ ENV_VERSION = "v1"
 ENV_IDS: dict[str, str] = {"corrective": f"sharedenv/Corrective-{ENV_VERSION}",
                            "evasive": f"sharedenv/Evasive-{ENV_VERSION}"}
 """Use case -> registered Gymnasium id."""
+
+ARBITRATION_ENV_IDS: dict[str, str] = {"corrective": "sharedenv/CorrectiveArbitration-v0",
+                                       "evasive": "sharedenv/EvasiveArbitration-v0"}
+"""Use case -> registered id of the learned-arbitration env (the agent is the tactical level)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "trace": ("sharedenv.cli.trace", "run one episode and draw its time traces (Figs. 8/9)"),
     "play": ("sharedenv.cli.play", "drive a scenario yourself in real time (keyboard, gamepad, wheel)"),
     "train": ("sharedenv.cli.train", "train an RL surrogate driver (stable-baselines3 PPO/SAC)"),
+    "train-arbitration": ("sharedenv.cli.train_arbitration", "train a learned arbitration (the tactical level, PPO)"),
     "questionnaire": ("sharedenv.cli.questionnaire", "score Van der Laan + ad-hoc questionnaires (CSV)"),
     "bench": ("sharedenv.cli.bench", "quick speed check (steps/s, real-time factor)"),
     "reference": ("sharedenv.cli.reference", "recompute the reference episode digests; compare or update them"),

@@ -128,7 +128,8 @@ from sharedenv.observation import (
 )
 from sharedenv.validation import check_fields, check_range, positive, ranged
 
-__all__ = ["DriverParams", "ScriptedDriver", "drive_episode", "LANE_WIDTH", "quintic", "sight_speed", "RISK_HORIZON"]
+__all__ = ["DriverParams", "ScriptedDriver", "drive_episode", "start_episode", "driver_events", "LANE_WIDTH", "quintic",
+           "sight_speed", "RISK_HORIZON"]
 
 LANE_WIDTH = 3.5
 """Lane width of the two-way road [m]; the left (oncoming) lane centre is at e_y = +LANE_WIDTH."""
@@ -761,6 +762,27 @@ def _invader(slots: np.ndarray, v: float, e_y: float, margin: float = 0.3) -> np
             return r
     return None
 
+def start_episode(env: Any, params: DriverParams, seed: int, exposure: int = 0) -> tuple[np.ndarray, ScriptedDriver]:
+    """Reset ``env`` (a sharedenv env) for a scripted driver and return (first observation, reset driver).
+
+    The driver gets its own arm impedance (``reset`` option ``driver_arm``), the scenario's overtake cue
+    (``overtake_delay = EpisodeSpec.overtake_time``) and overtakes only when the scenario has a truck.
+    """
+    obs, _ = env.reset(seed=seed, options={"driver_arm": params.arm})
+    base = env.unwrapped
+    spec = base.episode_spec
+    agent = ScriptedDriver(dataclasses.replace(params, overtake_delay=spec.overtake_time),
+                           action_mode=base.action_mode, dt=base.plant_config.rates.control_dt,
+                           driver_input=base.driver_input, overtake=spec.truck_enabled, exposure=exposure)
+    agent.reset(seed)
+    return obs, agent
+
+
+def driver_events(agent: ScriptedDriver) -> list[list[Any]]:
+    """The driver's tactical events as ``[t, name]`` pairs (t = step index × dt [s]), for ``log.meta``."""
+    return [[round(k * agent.dt, 9), name] for k, name in agent.events]
+
+
 def drive_episode(env: Any, params: DriverParams, seed: int, exposure: int = 0) -> tuple[Any, ScriptedDriver]:
     """Drive one episode of ``env`` (a sharedenv env) with a scripted driver; return (episode log, driver).
 
@@ -770,13 +792,8 @@ def drive_episode(env: Any, params: DriverParams, seed: int, exposure: int = 0) 
     (:class:`ScriptedDriver`; 0, a surprise, for the driver validation; a study's event index k with
     ``StudyConfig.repeated_exposure``). Used by the studies and the driver validation alike.
     """
-    obs, _ = env.reset(seed=seed, options={"driver_arm": params.arm})
+    obs, agent = start_episode(env, params, seed, exposure)
     base = env.unwrapped
-    spec = base.episode_spec
-    agent = ScriptedDriver(dataclasses.replace(params, overtake_delay=spec.overtake_time),
-                           action_mode=base.action_mode, dt=base.plant_config.rates.control_dt,
-                           driver_input=base.driver_input, overtake=spec.truck_enabled, exposure=exposure)
-    agent.reset(seed)
     done = False
     while not done:
         action, _ = agent.predict(obs, deterministic=True)

@@ -82,6 +82,11 @@ class RewardConfig:
             check_range(self, f.name, 0.0, 1e4)
 
 
+def _e_y_rate(vx: float, vy: float, e_psi: float) -> float:
+    """ė_y = v_x·sin e_ψ + v_y·cos e_ψ [m/s], eq. (7)."""
+    return vx * math.sin(e_psi) + vy * math.cos(e_psi)
+
+
 def _validated_action(action: Any, n: int) -> tuple[float, ...]:
     """The ``n`` action components (1: steering; 2: steering, pedal); ValueError for NaN/inf, a wrong shape
     (``(n,)``, or ``(1, n)`` for the pedal modes) or a non-numeric dtype."""
@@ -207,6 +212,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.arbitration_spec = arbitration if arbitration is not None else self.default_arbitration
         self.arbitration = make_arbitration(self.arbitration_spec, self.use_case, self.nmpc_config.N)
         self._uses_predictions = bool(getattr(self.arbitration, "uses_predictions", True))
+        self._uses_ego_prediction = bool(getattr(self.arbitration, "uses_ego_prediction", False))
         self.arbitration_name = (self.arbitration_spec if isinstance(self.arbitration_spec, str)
                                  else type(self.arbitration_spec).__name__)
         self.nmpc = SharedSteeringNMPC(self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
@@ -302,7 +308,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         dt = self._dt
         vx, vy = float(st[IVX]), float(st[IVY])
         e_y, e_psi = self._e_y, self._e_psi
-        e_y_rate = vx * math.sin(e_psi) + vy * math.cos(e_psi)       # eq. (7)
+        e_y_rate = _e_y_rate(vx, vy, e_psi)
 
         # tactical level
         decision = self.arbitration.decide(self._context(e_y, e_y_rate, vx))
@@ -356,6 +362,14 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation(), reward, terminated, truncated, info
 
     # ------------------------------------------------------------------------------------------------ parts
+    def arbitration_context(self) -> ArbitrationContext:
+        """The context the arbitration reads at the next ``step``: what the automation senses now."""
+        if not self._started:
+            raise gym.error.ResetNeeded("call reset() before arbitration_context()")
+        st = self.plant.state
+        vx = float(st[IVX])
+        return self._context(self._e_y, _e_y_rate(vx, float(st[IVY]), self._e_psi), vx)
+
     def _context(self, e_y: float, e_y_rate: float, vx: float) -> ArbitrationContext:
         world = self.world
         assert world is not None
@@ -364,7 +378,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         moto = world.motorcycle_prediction(n, self._dt) if self._uses_predictions else None
         others = (moto,) if moto is not None else ()
         pred = None     # only rules that compare predictions need the ego's (skip the work otherwise)
-        if others:
+        if others or self._uses_ego_prediction:
             pred = np.empty((n + 1, 2))
             if self._prediction is not None:
                 pred[:, 0] = self._s + self._prediction[:, 0]

@@ -150,7 +150,8 @@ class StudyConfig:
                 make_arbitration(arbitration_for(c, self.use_case), self.use_case)
             except (ValueError, TypeError) as exc:
                 raise StudyConfigError("conditions", f"condition {c!r}: {exc}; allowed 'baseline', 'shared' "
-                                       "or an arbitration variant (manual, baseline, fixed:<λ>, fuzzy, rules)"
+                                       "or an arbitration variant (manual, baseline, fixed:<λ>, fuzzy, rules, "
+                                       "learned:<name>)"
                                        ) from None
         if not isinstance(self.overrides, Mapping):
             raise StudyConfigError("overrides", f"{self.overrides!r}; expected a mapping")

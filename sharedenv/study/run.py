@@ -48,7 +48,7 @@ import numpy as np
 
 from sharedenv.config import ENV_IDS
 from sharedenv.drivers import DriverParams
-from sharedenv.drivers.scripted import drive_episode
+from sharedenv.drivers.scripted import drive_episode, driver_events
 from sharedenv.episode_log import EpisodeLog
 from sharedenv.files import write_atomic
 from sharedenv.kpi import EpisodeKpis, episode_kpis
@@ -91,7 +91,7 @@ def run_episode(env: Any, driver: DriverParams, seed: int, exposure: int = 0) ->
     """
     log, agent = drive_episode(env, driver, seed, exposure=exposure)
     # the driver's tactical events [t, name]: its overtake intents start the corrective attempts (sharedenv.kpi)
-    log.meta["driver_events"] = [[round(k * agent.dt, 9), name] for k, name in agent.events]
+    log.meta["driver_events"] = driver_events(agent)
     if agent.exposure:
         log.meta["exposure"] = agent.exposure
     return log

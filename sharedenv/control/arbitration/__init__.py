@@ -14,6 +14,8 @@ Variants (select by name with :func:`make_arbitration`):
 - ``"fuzzy"`` / ``"fuzzy:mamdani"`` — :class:`FuzzyArbitration`: the corrective fuzzy inference system
   (Sec. IV.A, Figs. 5-6), three inputs (e_y, ė_y, DTC to the oncoming vehicle), one output λ ≤ 8 N·m.
 - ``"rules"`` — :class:`RulesArbitration`: the evasive rules, eq. (20)-(21).
+- ``"learned:<name>"`` — :class:`LearnedArbitration`: a trained MLP tactical level (``learned``), a shipped
+  name (agents/arbitration) or a path; it needs torch to load.
 - any object with ``reset()`` and ``decide(ctx)`` (the :class:`Arbitration` protocol).
 
 Pure and deterministic: numpy only, no gymnasium / highway-env import; only :class:`BaselineArbitration` keeps
@@ -37,6 +39,7 @@ from sharedenv.control.arbitration.fuzzy import (
     fuzzy_authority,
     fuzzy_config_from_mapping,
 )
+from sharedenv.control.arbitration.learned import LearnedArbitration, LearnedLimits, load_learned
 from sharedenv.control.arbitration.rules import RulesArbitration, RulesConfig, rules_bounds, stage_distances
 from sharedenv.control.arbitration.simple import BaselineArbitration, BaselineConfig, FixedAuthority, ManualArbitration
 
@@ -44,7 +47,7 @@ __all__ = [
     "MODES", "USE_CASES", "DEFAULT_BOUNDS", "ArbitrationContext", "ArbitrationDecision", "Arbitration",
     "FuzzyConfig", "RulesConfig", "BaselineConfig", "ManualArbitration", "FixedAuthority", "BaselineArbitration",
     "FuzzyArbitration", "RulesArbitration", "fuzzy_authority", "fuzzy_config_from_mapping", "rules_bounds",
-    "stage_distances", "make_arbitration", "VARIANTS",
+    "stage_distances", "make_arbitration", "VARIANTS", "LearnedArbitration", "LearnedLimits", "load_learned",
 ]
 
 
@@ -56,13 +59,15 @@ def make_arbitration(spec: str | Arbitration, use_case: str, horizon: int = 30) 
 
     Args:
         spec: "manual", "baseline", "fixed" (λ = 4 N·m) or "fixed:<λ>", "fuzzy" or "fuzzy:mamdani",
-            "rules", or an object with callable ``reset()`` and ``decide(ctx)`` (returned as is).
+            "rules", "learned:<name or path>", or an object with callable ``reset()`` and ``decide(ctx)``
+            (returned as is).
         use_case: "corrective" or "evasive": the default bounds of manual / fixed / baseline (Table 1).
         horizon: NMPC horizon N (checked; contexts carry it for the bound arrays).
 
     Raises:
         TypeError: ``spec`` is neither a string nor an object implementing :class:`Arbitration`.
-        ValueError: unknown name, bad parameter, unknown use case or horizon.
+        ValueError: unknown name, bad parameter, unknown use case or horizon (a learned arbitration that cannot
+            be loaded: :class:`~sharedenv.validation.ConfigError`, a ValueError).
     """
     _use_case_bounds(use_case)
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
@@ -92,6 +97,10 @@ def make_arbitration(spec: str | Arbitration, use_case: str, horizon: int = 30) 
             raise ValueError(f"arbitration {spec!r}: method {arg!r}; "
                              "allowed 'fuzzy', 'fuzzy:sugeno', 'fuzzy:mamdani'")
         return FuzzyArbitration(FuzzyConfig(method=arg or "sugeno"))
+    if name == "learned":
+        if not arg:
+            raise ValueError(f"arbitration {spec!r}: 'learned:<name>' needs a shipped name or a path")
+        return load_learned(arg, use_case)
     if arg:
         raise ValueError(f"arbitration {spec!r}: {name!r} takes no parameter")
     if name == "manual":
@@ -101,4 +110,4 @@ def make_arbitration(spec: str | Arbitration, use_case: str, horizon: int = 30) 
     if name == "rules":
         return RulesArbitration()
     raise ValueError(f"unknown arbitration {spec!r}; allowed one of {VARIANTS} "
-                     "(or 'fixed:<λ>', 'fuzzy:mamdani') or an object implementing the Arbitration protocol")
+                     "(or 'fixed:<λ>', 'fuzzy:mamdani', 'learned:<name>') or an object implementing the Arbitration protocol")

@@ -126,7 +126,9 @@ class Arbitration(Protocol):
     """What the env calls: ``reset()`` at episode start, ``decide(ctx)`` every control period.
 
     An implementation may set a class attribute ``uses_predictions = False`` when it never reads
-    ``ctx.ego_prediction`` / ``ctx.others_prediction``; the env then skips building them (absent: True).
+    ``ctx.ego_prediction`` / ``ctx.others_prediction``; the env then skips building them (absent: True). With
+    ``uses_ego_prediction = True`` the env builds ``ctx.ego_prediction`` even when no other road user is
+    predicted (absent: False).
     """
 
     def reset(self) -> None: ...
