@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.config import USE_CASES
-from sharedenv.control.arbitration.learned import save_learned
+from sharedenv.control.arbitration.learned import action_size, save_learned
 from sharedenv.drivers.arbitration import TRAIN_POPULATION, make_arbitration_env
 from sharedenv.drivers.train import PpoParams, _set_determinism
 from sharedenv.envs.arbitration_env import ArbitrationEnv, load_reward
@@ -107,7 +107,7 @@ def train_arbitration(config: ArbitrationTrainConfig, out: str | Path | None = N
     seeds = list(range(config.eval_seed, config.eval_seed + config.eval_episodes))
     trained = evaluate_policy(lambda o: model.predict(o, deterministic=True)[0], eval_env, seeds)
     rng = np.random.default_rng(config.seed)
-    size = eval_env.action_space.shape[0]
+    size = action_size(eval_env.limits)
     random = evaluate_policy(lambda o: rng.uniform(-1.0, 1.0, size).astype(np.float32), eval_env, seeds)
     record = {"algo": "ppo", "command": command, "timesteps": config.timesteps, "train_seconds": round(wall, 1),
               "train_cpu_seconds": round(cpu, 1), "config": dataclasses.asdict(config),

@@ -160,7 +160,7 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         self.arbitration = LearnedArbitration(use_case, None, self.limits, name="agent")
         self.env = _ENVS[use_case](arbitration=self.arbitration, action_mode=action_mode, scenario=scenario,
                                    kpi=self.kpi_config, nmpc_backend=nmpc_backend)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(action_size(self.limits),), dtype=np.float32)
+        self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(action_size(self.limits),), dtype=np.float32)
         self.observation_space = spaces.Box(-FEATURE_CLIP, FEATURE_CLIP, shape=(len(FEATURES),), dtype=np.float32)
         self._driver: _Predictor | None = None
         self._driver_obs: np.ndarray | None = None
@@ -188,8 +188,9 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._driver is None or self._driver_obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != self.action_space.shape or not np.isfinite(a).all():
-            raise ValueError(f"action {action!r}: expected {self.action_space.shape[0]} finite number(s)")
+        n = action_size(self.limits)
+        if a.shape != (n,) or not np.isfinite(a).all():
+            raise ValueError(f"action {action!r}: expected {n} finite number(s)")
         self.arbitration.command(a)
         driver_action, _ = self._driver.predict(self._driver_obs, deterministic=True)
         self._driver_obs, _, terminated, truncated, info = self.env.step(driver_action)

@@ -110,4 +110,5 @@ def make_arbitration(spec: str | Arbitration, use_case: str, horizon: int = 30) 
     if name == "rules":
         return RulesArbitration()
     raise ValueError(f"unknown arbitration {spec!r}; allowed one of {VARIANTS} "
-                     "(or 'fixed:<λ>', 'fuzzy:mamdani', 'learned:<name>') or an object implementing the Arbitration protocol")
+                     "(or 'fixed:<λ>', 'fuzzy:mamdani', 'learned:<name>') or an object implementing the "
+                     "Arbitration protocol")

@@ -10,11 +10,13 @@ can never command more than the hand-written variants may:
   100 N·m/s): λ bounds the torque, so it moves no faster than the torque may. This limit is part of the
   learned condition only (the rules of eq. 21 jump 3 → 12 N·m); set it to ``inf`` to switch it off;
 - lateral bounds: lower e_y bound fixed (Table 1: −1.5 m); corrective upper bound fixed (Table 1: 5 m); evasive
-  upper bound e_ymax ∈ [−1.25, 1.5] m, the two values of eq. (20), one value for every stage. So the NMPC's
+  upper bound e_ymax ∈ [−1.25, 1.5] m, the two values of eq. (20), set by the policy at the stages eq. (20) marks
+  as at risk (predicted distance d(k) to another road user below 50 m) and 1.5 m at the others. So the NMPC's
   feasibility rules hold by construction: finite bounds, ey_lower < ey_upper at every stage, 0 ≤ λ ≤ λ_max.
 
 The action a ∈ [−1, 1]ⁿ (n = 1 corrective, 2 evasive; clipped) maps linearly: λ* = (a₀ + 1)/2·λ_max, then the
-rate limit from the previous λ; e_ymax = lo + (a₁ + 1)/2·(hi − lo).
+rate limit from the previous λ; e_ymax = lo + (a₁ + 1)/2·(hi − lo) at the stages at risk. a = (1, −1) is the
+evasive rules' decision under risk (eq. 20-21), which the policy may or may not learn.
 
 Observation (:data:`FEATURES`, each divided by its scale and clipped to ±``FEATURE_CLIP``): e_y, ė_y, the DTC to
 the oncoming car within the automation's sensor range (capped; ``DTC_CAP`` when none), whether one is sensed,
@@ -88,6 +90,8 @@ class LearnedLimits:
     """Highest upper e_y bound [m] (= ey_upper_min: a fixed bound, no bound action)."""
     dt: float = positive(RateParams().control_dt)
     """Control period [s]."""
+    distance_threshold: float = positive(RulesConfig().distance_threshold)
+    """The policy's upper bound applies at the stages with d(k) below this [m] (eq. 20); 1.5 m elsewhere."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -100,7 +104,7 @@ class LearnedLimits:
         """Whether the policy also sets the upper bound (a second action component)."""
         return self.ey_upper_max > self.ey_upper_min
 
-    def apply(self, action: Sequence[float], authority_prev: float) -> tuple[float, float]:
+    def apply(self, action: Sequence[float] | np.ndarray, authority_prev: float) -> tuple[float, float]:
         """(λ [N·m], e_ymax [m]) for a normalised action (clipped to [−1, 1]; NaN → ValueError)."""
         a = [float(v) for v in action]
         if len(a) != 1 + self.bound_action or not all(math.isfinite(v) for v in a):
@@ -240,14 +244,21 @@ class LearnedArbitration:
             action = self.policy(self.observe(ctx))
         else:
             raise RuntimeError(f"LearnedArbitration {self.name!r}: no policy and no command for this period")
-        lam, upper = self.limits.apply(action, self.authority)
+        lim = self.limits
+        lam, upper = lim.apply(action, self.authority)
         self.authority, self.ey_upper = lam, upper
         h = ctx.horizon
-        return ArbitrationDecision(lam, _const(self.limits.ey_lower, h), _const(upper, h), self._mode(lam, upper))
+        upper_k = _const(lim.ey_upper_max, h)
+        if lim.bound_action and upper < lim.ey_upper_max and ctx.ego_prediction is not None \
+                and ctx.others_prediction:
+            risk = stage_distances(ctx.ego_prediction, ctx.others_prediction) < lim.distance_threshold
+            if risk.any():
+                upper_k = np.where(risk, upper, lim.ey_upper_max)
+        return ArbitrationDecision(lam, _const(lim.ey_lower, h), upper_k, self._mode(lam, upper_k))
 
-    def _mode(self, lam: float, upper: float) -> str:
+    def _mode(self, lam: float, upper: np.ndarray) -> str:
         if self.limits.bound_action:
-            return "evade" if upper < 0.0 else "assist"
+            return "evade" if float(upper.min()) < 0.0 else "assist"
         f = FuzzyConfig()
         return "manual" if lam <= f.manual_below else ("intervene" if lam >= f.intervene_above else "assist")
 
