@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import sys
@@ -34,6 +35,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of torch, numpy and the env (default 0)")
     p.add_argument("--eval-episodes", type=int_at_least(1), default=16,
                    help="episodes of the final evaluation (default 16)")
+    p.add_argument("--learning-rate", type=float, default=None, help="PPO Adam step size (default 3e-4)")
+    p.add_argument("--n-steps", type=int_at_least(2), default=None, help="PPO rollout length (default 2048)")
+    p.add_argument("--n-epochs", type=int_at_least(1), default=None, help="PPO passes per rollout (default 5)")
     p.add_argument("--reward", type=Path, default=None,
                    help="TOML of ArbitrationReward weights (default: the documented defaults)")
     p.add_argument("--out", type=Path, default=None, help="output stem (default <use_case>-ppo)")
@@ -45,9 +49,12 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         reward = {} if args.reward is None else dict(vars(load_toml(ArbitrationReward, args.reward)))
+        ppo = {k: v for k, v in (("learning_rate", args.learning_rate), ("n_steps", args.n_steps),
+                                 ("n_epochs", args.n_epochs)) if v is not None}
         config = ArbitrationTrainConfig(use_case=args.use_case, population=str(args.population),
                                         timesteps=args.timesteps, seed=args.seed,
                                         eval_episodes=args.eval_episodes, reward=reward)
+        config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, **ppo))
         from sharedenv.drivers.arbitration import PopulationDrivers
 
         PopulationDrivers(config.population)
@@ -57,7 +64,12 @@ def _run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path(f"{args.use_case}-ppo")
     parts = ["sharedenv", "train-arbitration", args.use_case, "--population", str(args.population),
              "--timesteps", str(args.timesteps), "--seed", str(args.seed), "--eval-episodes",
-             str(args.eval_episodes)] + (["--reward", str(args.reward)] if args.reward else []) + ["--out", str(out)]
+             str(args.eval_episodes)]
+    for flag, value in (("--learning-rate", args.learning_rate), ("--n-steps", args.n_steps),
+                        ("--n-epochs", args.n_epochs), ("--reward", args.reward)):
+        if value is not None:
+            parts += [flag, str(value)]
+    parts += ["--out", str(out)]
     record = train_arbitration(config, out, command=" ".join(shlex.quote(p) for p in parts))
     ev = record["evaluation"]
     print(f"saved {Path(out).with_suffix('.json')} and .pt after {args.timesteps} steps in "

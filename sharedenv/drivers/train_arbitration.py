@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from sharedenv.config import USE_CASES
-from sharedenv.control.arbitration.learned import action_size, save_learned
+from sharedenv.control.arbitration.learned import action_size
+from sharedenv.control.learned_io import save_learned
 from sharedenv.drivers.arbitration import TRAIN_POPULATION, make_arbitration_env
 from sharedenv.drivers.train import PpoParams, _set_determinism
 from sharedenv.envs.arbitration_env import ArbitrationEnv, load_reward

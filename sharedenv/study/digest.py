@@ -80,7 +80,7 @@ def _fingerprint(job: Job, use_case: str, scenario: ScenarioConfig, action_mode:
              "exposure": job.exposure}
     name, _, arg = job.arbitration.partition(":")
     if name.strip().lower() == "learned":      # the trained weights determine the episode too
-        from sharedenv.control.arbitration.learned import learned_digest
+        from sharedenv.control.learned_io import learned_digest
 
         ident["weights"] = learned_digest(arg.strip())
     return hashlib.sha256(_canonical(ident).encode()).hexdigest()

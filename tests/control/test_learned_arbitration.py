@@ -19,11 +19,9 @@ from sharedenv.control.arbitration.learned import (
     LearnedLimits,
     MlpPolicy,
     default_limits,
-    learned_dir,
-    load_learned,
-    save_learned,
 )
 from sharedenv.control.arbitration.rules import RulesConfig
+from sharedenv.control.learned_io import learned_dir, load_learned, save_learned
 
 H = 30
 ANY = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6)

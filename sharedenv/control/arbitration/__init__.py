@@ -15,7 +15,7 @@ Variants (select by name with :func:`make_arbitration`):
   (Sec. IV.A, Figs. 5-6), three inputs (e_y, ė_y, DTC to the oncoming vehicle), one output λ ≤ 8 N·m.
 - ``"rules"`` — :class:`RulesArbitration`: the evasive rules, eq. (20)-(21).
 - ``"learned:<name>"`` — :class:`LearnedArbitration`: a trained MLP tactical level (``learned``), a shipped
-  name (agents/arbitration) or a path; it needs torch to load.
+  name (agents/arbitration) or a path, loaded by :mod:`sharedenv.control.learned_io` (needs torch).
 - any object with ``reset()`` and ``decide(ctx)`` (the :class:`Arbitration` protocol).
 
 Pure and deterministic: numpy only, no gymnasium / highway-env import; only :class:`BaselineArbitration` keeps
@@ -39,7 +39,7 @@ from sharedenv.control.arbitration.fuzzy import (
     fuzzy_authority,
     fuzzy_config_from_mapping,
 )
-from sharedenv.control.arbitration.learned import LearnedArbitration, LearnedLimits, load_learned
+from sharedenv.control.arbitration.learned import LearnedArbitration, LearnedLimits
 from sharedenv.control.arbitration.rules import RulesArbitration, RulesConfig, rules_bounds, stage_distances
 from sharedenv.control.arbitration.simple import BaselineArbitration, BaselineConfig, FixedAuthority, ManualArbitration
 
@@ -47,7 +47,7 @@ __all__ = [
     "MODES", "USE_CASES", "DEFAULT_BOUNDS", "ArbitrationContext", "ArbitrationDecision", "Arbitration",
     "FuzzyConfig", "RulesConfig", "BaselineConfig", "ManualArbitration", "FixedAuthority", "BaselineArbitration",
     "FuzzyArbitration", "RulesArbitration", "fuzzy_authority", "fuzzy_config_from_mapping", "rules_bounds",
-    "stage_distances", "make_arbitration", "VARIANTS", "LearnedArbitration", "LearnedLimits", "load_learned",
+    "stage_distances", "make_arbitration", "VARIANTS", "LearnedArbitration", "LearnedLimits",
 ]
 
 
@@ -100,6 +100,8 @@ def make_arbitration(spec: str | Arbitration, use_case: str, horizon: int = 30) 
     if name == "learned":
         if not arg:
             raise ValueError(f"arbitration {spec!r}: 'learned:<name>' needs a shipped name or a path")
+        from sharedenv.control.learned_io import load_learned
+
         return load_learned(arg, use_case)
     if arg:
         raise ValueError(f"arbitration {spec!r}: {name!r} takes no parameter")
