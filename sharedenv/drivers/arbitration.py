@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.config import USE_CASES
-from sharedenv.drivers.population import load_population
+from sharedenv.drivers.population import SurrogateSpec, load_population, make_driver
 from sharedenv.drivers.scripted import DriverParams, ScriptedDriver, driver_events, start_episode
 from sharedenv.envs.arbitration_env import ArbitrationEnv
 from sharedenv.envs.shared_control import SharedControlEnv
@@ -34,35 +34,49 @@ class PopulationDrivers:
     """A driver population as the arbitration env's driver source.
 
     Args:
-        population: a population name or TOML path (:func:`load_population`), or a list of DriverParams.
+        population: a population name or TOML path (:func:`load_population`: scripted drivers and surrogates;
+            a surrogate must act in the env's action mode), or a list of its entries.
         subset: indices of the drivers to use (None: all), e.g. to hold drivers out of training.
     """
 
-    def __init__(self, population: str | Path | Sequence[DriverParams] = TRAIN_POPULATION,
+    def __init__(self, population: str | Path | Sequence[DriverParams | SurrogateSpec] = TRAIN_POPULATION,
                  subset: Sequence[int] | None = None) -> None:
         drivers = (load_population(population) if isinstance(population, (str, Path)) else list(population))
         for i, d in enumerate(drivers):
-            if not isinstance(d, DriverParams):
+            if not isinstance(d, (DriverParams, SurrogateSpec)):
                 raise ConfigError(f"population {population!s}: driver[{i}] is a {type(d).__name__}; the "
-                                  "arbitration env drives scripted drivers (DriverParams)")
+                                  "arbitration env drives scripted drivers and surrogates (recorded sessions "
+                                  "are scored, not driven)")
         if subset is not None:
             bad = [i for i in subset if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < len(drivers)]
             if bad or not subset:
                 raise ConfigError(f"driver subset {list(subset)!r}: allowed distinct indices in 0..{len(drivers) - 1}")
             drivers = [drivers[i] for i in subset]
         self.params = tuple(drivers)
+        self._surrogates: dict[str, Any] = {}
 
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(d.name for d in self.params)
 
     def start(self, index: int, env: SharedControlEnv, seed: int, exposure: int) -> tuple[np.ndarray, Any]:
-        return start_episode(env, self.params[index], seed, exposure)
+        spec = self.params[index]
+        if isinstance(spec, DriverParams):
+            return start_episode(env, spec, seed, exposure)
+        assert isinstance(spec, SurrogateSpec)
+        driver = self._surrogates.get(spec.sha256)       # a surrogate (loading is slow; reset restarts it)
+        if driver is None:
+            driver = self._surrogates[spec.sha256] = make_driver(spec, env.action_mode)
+        obs, _ = env.reset(seed=seed)
+        driver.reset(seed)
+        return obs, driver
 
     def finish(self, driver: Any, log: EpisodeLog) -> None:
-        assert isinstance(driver, ScriptedDriver)
-        log.meta["driver_events"] = driver_events(driver)
-        log.meta["exposure"] = driver.exposure
+        if isinstance(driver, ScriptedDriver):
+            log.meta["driver_events"] = driver_events(driver)
+            log.meta["exposure"] = driver.exposure
+        else:
+            log.meta["driver_kind"] = "surrogate"
 
 
 def make_arbitration_env(use_case: str = "corrective", population: str | Path | Sequence[DriverParams] =

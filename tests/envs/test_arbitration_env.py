@@ -118,3 +118,17 @@ def test_reward_weights_are_data(tmp_path):
     env.reset(seed=1)
     _, r, _, _, info = env.step(np.ones(1, np.float32))
     assert r == 0.0 and info["authority"] == 5.0            # rate-limited first step: 0 → 5 N·m
+
+
+def test_a_surrogate_population_drives_the_arbitration_env():
+    pytest.importorskip("stable_baselines3")
+    from sharedenv.drivers.arbitration import make_arbitration_env
+    from sharedenv.drivers.population import load_population
+
+    (spec,) = load_population("surrogates-evasive")
+    env = make_arbitration_env("evasive", "surrogates-evasive", action_mode=spec.action_mode, scenario=SHORT)
+    _, info = env.reset(seed=0)
+    assert info["driver"] == spec.name
+    steps = _rollout(env, 0, np.zeros((100, 2)))
+    assert len(steps) == 60 and "kpis" in steps[-1][2]
+    assert env.env.episode_log.meta["driver_kind"] == "surrogate"
