@@ -5,7 +5,8 @@ Importing the package registers ``sharedenv/Corrective-v1`` and ``sharedenv/Evas
 ``gymnasium.make("sharedenv:sharedenv/Corrective-v1")`` imports it (Gymnasium >= 1.0 has no plugin entry
 points). Each id declares ``max_episode_steps`` = the default scenario's duration / control period (800 and
 400 steps of 50 ms), the step at which the env truncates itself, so ``TimeLimit`` ends the episode on the
-same step.
+same step. It also registers the learned-arbitration envs ``sharedenv/CorrectiveArbitration-v0`` and
+``sharedenv/EvasiveArbitration-v0`` (the agent is the tactical level; the same step limits).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def _register() -> None:
         from gymnasium.envs.registration import register, registry
     except ImportError:  # the physics layers work without gymnasium
         return
-    from sharedenv.config import ENV_IDS
+    from sharedenv.config import ARBITRATION_ENV_IDS, ENV_IDS
 
     for use_case, env_id in ENV_IDS.items():
         entry = f"sharedenv.envs.shared_control:{use_case.capitalize()}Env"
@@ -57,6 +58,11 @@ def _register() -> None:
             register(id=env_id, entry_point=entry, disable_env_checker=False,
                      max_episode_steps=declared_episode_steps(use_case),
                      vector_entry_point=f"sharedenv.envs.vector:{use_case}_vector_entry_point")
+    for use_case, env_id in ARBITRATION_ENV_IDS.items():      # the agent is the tactical level
+        if env_id not in registry:
+            register(id=env_id, entry_point=f"sharedenv.drivers.arbitration:make_{use_case}",
+                     disable_env_checker=False,
+                     max_episode_steps=declared_episode_steps(use_case))
 
 
 _register()

@@ -80,4 +80,9 @@ def _fingerprint(job: Job, use_case: str, scenario: ScenarioConfig, action_mode:
              "action_mode": action_mode, "scenario": dataclasses.asdict(scenario),
              "arbitration": job.arbitration, "driver": spec_identity(job.driver), "seed": job.seed,
              "exposure": job.exposure}
+    name, _, arg = job.arbitration.partition(":")
+    if name.strip().lower() == "learned":      # the trained weights determine the episode too
+        from sharedenv.control.learned_io import learned_digest
+
+        ident["weights"] = learned_digest(arg.strip())
     return hashlib.sha256(_canonical(ident).encode()).hexdigest()

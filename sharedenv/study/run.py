@@ -50,7 +50,7 @@ import numpy as np
 from sharedenv.config import ENV_IDS
 from sharedenv.drivers import DriverParams
 from sharedenv.drivers.population import RecordedSpec, SurrogateSpec, make_driver
-from sharedenv.drivers.scripted import drive_episode
+from sharedenv.drivers.scripted import drive_episode, driver_events
 from sharedenv.episode_log import EpisodeLog, LogFormatError
 from sharedenv.files import write_atomic
 from sharedenv.kpi import EpisodeKpis, episode_kpis
@@ -94,7 +94,7 @@ def run_episode(env: Any, driver: DriverParams, seed: int, exposure: int = 0) ->
     """
     log, agent = drive_episode(env, driver, seed, exposure=exposure)
     # the driver's tactical events [t, name]: its overtake intents start the corrective attempts (sharedenv.kpi)
-    log.meta["driver_events"] = [[round(k * agent.dt, 9), name] for k, name in agent.events]
+    log.meta["driver_events"] = driver_events(agent)
     if agent.exposure:
         log.meta["exposure"] = agent.exposure
     return log
