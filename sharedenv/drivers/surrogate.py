@@ -28,6 +28,7 @@ import io
 import json
 import math
 import zipfile
+import zlib
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -72,7 +73,10 @@ def _member(zf: zipfile.ZipFile, path: str | Path, name: str) -> bytes:
         raise ValueError(f"{path}: no member {name!r}") from None
     if info.file_size > _MAX_MEMBER:
         raise ValueError(f"{path}: member {name!r} is {info.file_size} bytes (allowed ≤ {_MAX_MEMBER})")
-    return zf.read(info)
+    try:
+        return zf.read(info)
+    except (zipfile.BadZipFile, OSError, EOFError, zlib.error, NotImplementedError) as exc:  # a damaged archive
+        raise ValueError(f"{path}: member {name!r} cannot be read ({type(exc).__name__}: {exc})") from None
 
 
 def _open_zip(path: str | Path) -> zipfile.ZipFile:

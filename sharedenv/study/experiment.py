@@ -46,14 +46,13 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
-import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 from typing import Protocol as _Protocol
 
 from sharedenv.config import ACTION_MODES, ConfigError, from_mapping
-from sharedenv.files import write_atomic
+from sharedenv.files import load_toml, write_atomic
 from sharedenv.kpi import USE_CASES
 from sharedenv.study.jobs import arbitration_for, event_seed
 from sharedenv.study.questionnaire import ADHOC_ITEMS, VDL_ITEMS, Response, append_response, read_responses
@@ -159,12 +158,7 @@ class Protocol:
 def load_protocol(path: str | Path) -> Protocol:
     """Read and validate a protocol TOML; errors name the file and the key (ConfigError)."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    data = load_toml(path)          # the one safe reader: bounded, UTF-8 (BOM allowed), errors name the file
     protocol = from_mapping(Protocol, data, where=str(path))
     try:
         from sharedenv.world.scenario import load_scenario

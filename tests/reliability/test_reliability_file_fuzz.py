@@ -15,8 +15,8 @@ pickled, or its JSON ``meta`` mutated as text). Every outcome must be one of
 never another exception (a traceback), never a hang (an alarm turns a load running 60 s into a failure).
 
 Extension point: a new format is one :class:`FileFormat` appended to :data:`FORMATS` (a seed file, the loader,
-its error types, the invariants of a loaded object, and whether it is text or an .npz archive); zip archives
-other than .npz use the byte-level mutations.
+its error types, the invariants of a loaded object, and whether it is text, an .npz archive or a surrogate zip:
+the zip's members are mutated one at a time, its JSON description with the text mutations).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import os
 import random
 import signal
 import tomllib
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -41,9 +42,12 @@ import pytest
 from sharedenv.config import to_mapping
 from sharedenv.drivers.human import SessionLog
 from sharedenv.drivers.population import load_population, population_dir
+from sharedenv.drivers.surrogate import SurrogateDriver, surrogate_dir
 from sharedenv.drivers.train import config_path, load_config
 from sharedenv.envs.shared_control import CorrectiveEnv
 from sharedenv.episode_log import LOG_COLUMNS, EpisodeLog, LogFormatError
+from sharedenv.observation import OBS_SIZE
+from sharedenv.study.experiment import Protocol, load_protocol
 from sharedenv.study.questionnaire import QuestionnaireError, read_responses
 from sharedenv.study.sweep import SweepConfig, SweepError, load_sweep
 from sharedenv.validation import ConfigError
@@ -72,7 +76,7 @@ class FileFormat:
     check: Callable[[Any, bytes], None]
     """Invariants of a loaded object (given the mutated bytes); raises AssertionError."""
     kind: str = "text"
-    """"text" or "npz"."""
+    """"text", "npz" or "zip"."""
 
 
 # ------------------------------------------------------------------------------------------------ invariants
@@ -159,6 +163,23 @@ def _check_questionnaire(obj: Any, raw: bytes) -> None:
         assert all(str(v) == cells[f"vdl{i + 1}"] for i, v in enumerate(resp.vdl)), (resp, cells)
 
 
+def _check_protocol(obj: Any, raw: bytes) -> None:
+    assert isinstance(obj, Protocol)
+    data = _toml_data(raw)
+    plain = dataclasses.asdict(obj)
+    plain["conditions"], plain["labels"] = list(obj.conditions), list(obj.labels)
+    _faithful(data, plain)
+
+
+def _check_surrogate(obj: Any, raw: bytes) -> None:
+    """A loaded surrogate acts: a finite action inside the action space for a neutral observation."""
+    assert isinstance(obj, SurrogateDriver)
+    obj.reset(0)
+    action, _ = obj.predict(np.zeros(OBS_SIZE, dtype=np.float32), deterministic=True)
+    action = np.asarray(action, dtype=float)
+    assert np.isfinite(action).all() and (np.abs(action) <= 1.0 + 1e-9).all(), action
+
+
 # ------------------------------------------------------------------------------------------------ seeds
 
 def _copy(src: Path) -> Callable[[Path], Path]:
@@ -211,6 +232,10 @@ FORMATS: list[FileFormat] = [
     FileFormat("session log", _seed_session_log, SessionLog.load, (LogFormatError,), _check_session_log, "npz"),
     FileFormat("questionnaire CSV", _copy(ROOT / "examples" / "questionnaire_example.csv"), read_responses,
                (QuestionnaireError,), _check_questionnaire),
+    FileFormat("protocol TOML", _copy(ROOT / "examples" / "protocol_corrective.toml"), load_protocol,
+               (ConfigError,), _check_protocol),
+    FileFormat("surrogate zip", _copy(surrogate_dir() / "evasive-ppo.zip"), SurrogateDriver.load, (ValueError,),
+               _check_surrogate, "zip"),
 ]
 
 
@@ -322,6 +347,30 @@ def _mutate_npz(path: Path, rng: random.Random, dst: Path) -> str:
     return f"npz {kind}"
 
 
+def _mutate_zip(path: Path, rng: random.Random, dst: Path) -> str:
+    """One random mutation of a surrogate zip written to ``dst``: the whole file's bytes, or one member (the
+    JSON description with the text mutations, the weights with byte mutations, dropped or duplicated)."""
+    raw = path.read_bytes()
+    kind = rng.choice(["bytes", "member", "member", "member", "drop", "extra"])
+    if kind == "bytes":
+        _, out = _mutate_bytes(raw, rng, csv_like=False)
+        dst.write_bytes(out)
+        return "zip bytes"
+    with zipfile.ZipFile(path) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    name = rng.choice(sorted(members))
+    if kind == "drop":
+        members.pop(name)
+    elif kind == "extra":
+        members["data"] = b"\x80\x04cos\nsystem\n."        # a pickle an SB3 loader would run
+    else:
+        _, members[name] = _mutate_bytes(members[name], rng, csv_like=False)
+    with zipfile.ZipFile(dst, "w") as zf:
+        for n, data in members.items():
+            zf.writestr(n, data)
+    return f"zip {kind} {name if kind in ('member', 'drop') else ''}".strip()
+
+
 # ------------------------------------------------------------------------------------------------ the test
 
 class _Hang(Exception):
@@ -350,6 +399,8 @@ def test_mutated_files_give_a_clear_error_or_a_faithful_load(fmt: FileFormat, tm
             bad = good.with_name(f"m{i:04d}{good.suffix}")
             if fmt.kind == "npz":
                 kind = _mutate_npz(good, rng, bad)
+            elif fmt.kind == "zip":
+                kind = _mutate_zip(good, rng, bad)
             else:
                 kind, raw = _mutate_bytes(good.read_bytes(), rng, csv_like=good.suffix == ".csv")
                 bad.write_bytes(raw)
