@@ -32,7 +32,7 @@ def test_config_and_cli_errors(tmp_path, capsys):
     with pytest.raises(ConfigError, match="w_nope"):
         ArbitrationTrainConfig(reward={"w_nope": 1.0})
     assert main(["train-arbitration", "evasive", "--population", str(tmp_path / "none.toml")]) == 2
-    assert "no such population" in capsys.readouterr().err
+    assert "none.toml: file not found" in capsys.readouterr().err
     bad = tmp_path / "r.toml"
     bad.write_text("w_crash = -3.0\n")
     assert main(["train-arbitration", "evasive", "--reward", str(bad)]) == 2
