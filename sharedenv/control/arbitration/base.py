@@ -142,8 +142,9 @@ def checked_decision(decision: Any, horizon: int) -> ArbitrationDecision:
         except (TypeError, ValueError):
             raise ValueError(f"ArbitrationDecision.{name} = {value!r}: expected numbers [m]") from None
         if arr.shape != (horizon + 1,) or np.isnan(arr).any():
+            got = f"{value!r}" if arr.ndim == 0 else f"shape {arr.shape}" + (" with NaN" if np.isnan(arr).any() else "")
             raise ValueError(f"ArbitrationDecision.{name}: expected {horizon + 1} numbers (one per NMPC stage) "
-                             f"without NaN [m], got shape {arr.shape}: {arr!r}")
+                             f"without NaN [m], got {got}")
         bounds.append(arr)
     if not isinstance(mode, str):
         raise ValueError(f"ArbitrationDecision.mode = {mode!r}; allowed one of {MODES}")
