@@ -59,7 +59,9 @@ INFO_KEYS: tuple[str, ...] = (
 
 _TWO_PI = 2.0 * math.pi
 _DIVERGED = 1e6
-"""Largest |value| of any plant state (positions [m], speeds [m/s], angles [rad], ...) still called healthy."""
+"""Largest Euclidean norm of the plant state (positions [m], speeds [m/s], angles [rad], ...) still called
+healthy; checked as a squared norm (one dot product: NaN or inf fail the comparison too)."""
+_DIVERGED_SQ = _DIVERGED * _DIVERGED
 
 
 @dataclasses.dataclass(frozen=True)
@@ -363,7 +365,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         t_end, status, solve_ms, _ = op
         tm, td, _tsat = plant_out
         mode = decision.mode
-        if not np.abs(self.plant.state).max() < _DIVERGED:     # numerical health: NaN, inf or divergence
+        state = self.plant.state
+        if not state.dot(state) < _DIVERGED_SQ:     # numerical health: NaN, inf or divergence
             return self._numerical_failure(mode, status, solve_ms, clipped)
         world = self.world
         assert world is not None
@@ -404,8 +407,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         ``info["numerical_failure"]`` and the log's ``meta["numerical_failure"]`` carry the message, and the
         episode's KPIs say ``diverged=True`` with ``crashed=False``.
         """
-        message = (f"numerical failure at t = {self._t + self._dt:.3f} s: the plant state is not finite or exceeds "
-                   f"{_DIVERGED:g} (plant parameters outside their physical range?)")
+        message = (f"numerical failure at t = {self._t + self._dt:.3f} s: the plant state is not finite or its norm "
+                   f"exceeds {_DIVERGED:g} (plant parameters outside their physical range?)")
         self.episode_log.meta["numerical_failure"] = message
         info = self._info(0.0, mode, status, solve_ms, clipped)
         info.update(reward_terms={}, pedal=0.0, numerical_failure=message, kpis=self.episode_summary())
