@@ -7,9 +7,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 from sharedenv.validation import check_fields, one_of, ranged
 
-__all__ = ["AccParams", "Acc", "acc_acceleration"]
+__all__ = ["AccParams", "Acc", "acc_acceleration", "acc_trajectory"]
 
 @dataclasses.dataclass(frozen=True)
 class AccParams:
@@ -66,6 +68,39 @@ def acc_acceleration(v_ego: float, v_set: float, gap: float, v_lead: float, para
             a = a_follow
     return params.a_max if a > params.a_max else (params.a_min if a < params.a_min else a)
 
+
+
+def acc_trajectory(params: AccParams, s0: float, v0: float, lead: tuple[float, float, float] | None, n: int,
+                   dt: float) -> np.ndarray:
+    """Arc length [m] at times 0, dt, ... (n samples) of a car driven by :func:`acc_acceleration` at its set
+    speed, behind a lead at constant speed or none; speed integrated with the trapezoid rule, floored at 0.
+
+    Args:
+        params: the ACC; s0, v0: initial arc length [m] and speed [m/s]; lead: (arc length at t = 0 [m], speed
+            [m/s], half the sum of both lengths [m]) or None; n: samples; dt: step [s].
+
+    The law of :func:`acc_acceleration` is written out with local floats (the same expressions, so the result
+    is bit-identical; tests/world/test_sampling.py compares them): this loop runs ~800 times per corrective reset.
+    """
+    out = [0.0] * n
+    s, v = s0, v0
+    v_set, k_speed, k_gap, k_rel = params.set_speed, params.k_speed, params.k_gap, params.k_rel
+    s_gap, t_gap, a_max, a_min = params.standstill_gap, params.time_gap, params.a_max, params.a_min
+    lead_s0, v_lead, half = lead if lead is not None else (0.0, 0.0, 0.0)
+    for k in range(n):
+        out[k] = s
+        a = k_speed * (v_set - v)
+        if lead is not None:
+            gap = lead_s0 + v_lead * k * dt - s - half
+            a_follow = k_gap * (gap - s_gap - t_gap * v) + k_rel * (v_lead - v)
+            if a_follow < a:
+                a = a_follow
+        a = a_max if a > a_max else (a_min if a < a_min else a)
+        v_new = v + a * dt
+        v_new = v_new if v_new > 0.0 else 0.0           # max(0.0, ·) without the builtin call
+        s += 0.5 * (v + v_new) * dt
+        v = v_new
+    return np.array(out)
 
 class Acc:
     """The ego's ACC in one scenario: :func:`acc_acceleration` with its set-speed rule, and the driver's pedal.

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from sharedenv.world.acc import acc_acceleration
+from sharedenv.world.acc import acc_acceleration, acc_trajectory
 from sharedenv.world.scenario import Range, ScenarioConfig
 
 __all__ = ["EpisodeSpec", "sample_episode", "overtake_duration"]
@@ -111,27 +111,8 @@ def _nominal_ego(config: ScenarioConfig, ego_s0: float, v0: float, truck_s0: flo
     acc = config.acc
     if not config.truck.enabled and acc_acceleration(v0, acc.set_speed, math.inf, 0.0, acc) == 0.0:
         return ego_s0 + v0 * dt * np.arange(n)      # cruising at the set speed: the loop below, in closed form
-    # acc_acceleration inlined with the same expressions (bit-identical): this loop runs ~800 times per reset
-    out = [0.0] * n
-    s, v = ego_s0, v0
-    truck = config.truck.enabled
-    half = 0.5 * (truck_length + ego_length)
-    v_set, k_speed, k_gap, k_rel = acc.set_speed, acc.k_speed, acc.k_gap, acc.k_rel
-    s_gap, t_gap, a_max, a_min = acc.standstill_gap, acc.time_gap, acc.a_max, acc.a_min
-    for k in range(n):
-        out[k] = s
-        a = k_speed * (v_set - v)
-        if truck:
-            gap = truck_s0 + v_truck * k * dt - s - half
-            a_follow = k_gap * (gap - s_gap - t_gap * v) + k_rel * (v_truck - v)
-            if a_follow < a:
-                a = a_follow
-        a = a_max if a > a_max else (a_min if a < a_min else a)
-        v_new = v + a * dt
-        v_new = v_new if v_new > 0.0 else 0.0           # max(0.0, ·), without the builtin call
-        s += 0.5 * (v + v_new) * dt
-        v = v_new
-    return np.array(out)
+    lead = (truck_s0, v_truck, 0.5 * (truck_length + ego_length)) if config.truck.enabled else None
+    return acc_trajectory(acc, ego_s0, v0, lead, n, dt)
 
 
 def sample_episode(config: ScenarioConfig, rng: np.random.Generator, ego_length: float = 4.6) -> EpisodeSpec:

@@ -1,4 +1,5 @@
-"""The nominal ego trajectory behind the event schedule: the inlined ACC loop equals acc_acceleration bit for bit."""
+"""The nominal ego trajectory behind the event schedule: acc_trajectory (the ACC law written out) equals the
+acc_acceleration loop bit for bit."""
 
 from __future__ import annotations
 
