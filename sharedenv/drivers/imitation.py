@@ -159,6 +159,23 @@ def _batches(n: int, batch_size: int, generator: Any) -> Any:
     return (order[i:i + batch_size] for i in range(0, n, batch_size))
 
 
+def _minimise(opt: Any, loss_of: Any, n: int, epochs: int, batch_size: int, generator: Any) -> float:
+    """``epochs`` passes of minibatch steps of ``opt`` on ``loss_of(indices)`` over n samples (shuffled by the
+    seeded ``generator``); returns the last epoch's mean loss."""
+    loss_sum = 0.0
+    for _ in range(epochs):
+        loss_sum, count = 0.0, 0
+        for idx in _batches(n, batch_size, generator):
+            loss = loss_of(idx)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += float(loss.detach()) * len(idx)
+            count += len(idx)
+        loss_sum /= max(count, 1)
+    return loss_sum
+
+
 def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
     """Fit the policy's mean action to the labels (MSE); returns the last epoch's mean loss."""
     import torch
@@ -169,18 +186,8 @@ def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator:
         policy.actor.latent_pi, policy.actor.mu]
     weights = [p for m in modules for p in m.parameters()]
     opt = torch.optim.Adam(weights, lr=params.learning_rate, weight_decay=params.weight_decay)
-    loss_sum = 0.0
-    for _ in range(params.epochs):
-        loss_sum, count = 0.0, 0
-        for idx in _batches(len(obs), params.batch_size, generator):
-            loss = torch.mean((_mean_action(policy, obs[idx]) - act[idx]) ** 2)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            loss_sum += float(loss.detach()) * len(idx)
-            count += len(idx)
-        loss_sum /= max(count, 1)
-    return loss_sum
+    return _minimise(opt, lambda idx: torch.mean((_mean_action(policy, obs[idx]) - act[idx]) ** 2), len(obs),
+                     params.epochs, params.batch_size, generator)
 
 
 def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
@@ -191,19 +198,8 @@ def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, genera
     ret = torch.as_tensor(np.concatenate(data.returns).astype(np.float32))
     weights = list(policy.mlp_extractor.value_net.parameters()) + list(policy.value_net.parameters())
     opt = torch.optim.Adam(weights, lr=params.learning_rate)
-    loss_sum = 0.0
-    for _ in range(params.value_epochs):
-        loss_sum, count = 0.0, 0
-        for idx in _batches(len(obs), params.batch_size, generator):
-            value = policy.predict_values(obs[idx]).reshape(-1)
-            loss = torch.mean((value - ret[idx]) ** 2)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            loss_sum += float(loss.detach()) * len(idx)
-            count += len(idx)
-        loss_sum /= max(count, 1)
-    return loss_sum
+    return _minimise(opt, lambda idx: torch.mean((policy.predict_values(obs[idx]).reshape(-1) - ret[idx]) ** 2),
+                     len(obs), params.value_epochs, params.batch_size, generator)
 
 
 class _Percept:
