@@ -1,21 +1,30 @@
-"""Study backends: episodes per second of one study on local 1 / 2 workers and Ray (2 CPUs); Ray overhead.
+"""Study backends: episodes per second of one study on local 1 / 2 workers and Ray (2 CPUs); start-up; a sweep.
 
     .venv/bin/python benchmarks/bench_backends.py [--drivers 4] [--events 2] [--duration 20] [--repeats 1]
+        [--sweep scenarios/sweeps/authority.toml]
 
 The study: evasive, ``--drivers`` × ``--events`` × {baseline, shared}, ``--duration`` s episodes, each run
 into a fresh folder (nothing resumed). Measured, each as the wall time of ``run_study`` (reports included):
 
+* worker start-up, first of all (nothing started yet): a fresh :class:`sharedenv.study.run.LocalPool` with 2
+  workers, from :meth:`~sharedenv.study.run.LocalPool.start` to each worker's initializer having finished
+  (``first worker``: the fork server's imports + one fork; ``further worker``: how much later the last one was
+  ready), and the same for a second fresh pool of the same process (the fork server runs already);
 * ``local-1 cold`` / ``warm``: in-process, the first run (builds the envs) and later runs (envs cached in
   the process); ``local-2``: ``local_backend`` with 2 workers (a pool that lives for one study: pays the
-  workers' start-up, imports and env construction every time);
+  workers' start-up and env construction every time);
 * ``local-2 pool cold`` / ``warm``: one :class:`sharedenv.study.run.LocalPool` with 2 workers kept for two
   studies, as ``sharedenv sweep`` / ``study`` keep it for the whole command (the second study pays no
-  start-up); ``2 vs 1 workers`` = local-1 warm / local-2 pool warm. Worker start-up: an empty batch's round
-  trip on a fresh pool (spawn + import + kernels) and on the warm pool;
+  start-up); ``2 vs 1 workers`` = local-1 warm / local-2 pool warm; the pool's round trip of two empty
+  batches when warm;
 * ``ray-2 cold``: a fresh local Ray instance with 2 CPUs, the study's first run (workers start, import,
   build envs); the ``ray.init`` time is reported separately;
-* ``ray-2 warm``: the same study again on the same instance (workers and their envs reused, as in a sweep,
-  whose studies all run on one instance while the local pool restarts for every study).
+* ``ray-2 warm``: the same study again on the same instance (workers and their envs reused).
+
+With ``--sweep FILE`` also the sweep (:func:`sharedenv.study.sweep.run_sweep`, reports and table included):
+``sweep local`` as ``sharedenv sweep FILE --workers 2`` runs it (a fresh pool, cold), and on a local Ray
+instance with 2 CPUs started beforehand, ``sweep ray cold`` (its first sweep: Ray workers start) and
+``sweep ray warm`` (the next one); ``local sweep / Ray warm`` is the ratio. sweep.json must be identical.
 
 Ray overhead per episode: the round trip of one task carrying an empty batch (submit, schedule, unpickle
 the batch with its scenario, run nothing, return the code digest), divided by the batch size; the size of
@@ -41,6 +50,7 @@ from calibration import calibration_line
 from sharedenv.study.jobs import Batch, StudyConfig, make_jobs
 from sharedenv.study.ray_backend import RayBackend, default_batch_size
 from sharedenv.study.run import LocalPool, run_batch, run_study
+from sharedenv.study.sweep import load_sweep, run_sweep
 
 
 def _study(out: Path, workers: int, args: argparse.Namespace) -> StudyConfig:
@@ -54,12 +64,28 @@ def _timed(config: StudyConfig, **kw: object) -> tuple[float, bytes]:
     return time.perf_counter() - t0, (Path(config.out) / "kpis.json").read_bytes()
 
 
+def _start_up(workers: int = 2) -> tuple[float, float]:
+    """(first worker ready, last worker ready - first) [s] of a fresh pool, from ``start`` on."""
+    with LocalPool() as pool:
+        t0 = time.time()
+        ready = dict(f.result() for f in pool.start(workers))
+    times = sorted(ready.values())
+    return times[0] - t0, (times[-1] - times[0]) if len(times) == workers else float("nan")
+
+
+def _timed_sweep(path: str, out: Path, **kw: object) -> tuple[float, bytes]:
+    t0 = time.perf_counter()
+    run_sweep(load_sweep(path), out, workers=2, progress=False, **kw)  # type: ignore[arg-type]
+    return time.perf_counter() - t0, (out / "sweep.json").read_bytes()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drivers", type=int, default=4)
     ap.add_argument("--events", type=int, default=2)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--sweep", default=None, metavar="FILE", help="also time this sweep: local pool vs Ray")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     print(calibration_line(), file=sys.stderr)
@@ -73,6 +99,8 @@ def main() -> None:
         times.setdefault(name, []).append(seconds)
         digests.add(kpis)
 
+    first, further = _start_up()       # before anything started a fork server
+    later_first, later_further = _start_up()
     record("local-1 cold", *_timed(_study(root / "r0", 1, args)))  # first run in this process: builds envs
     k = 0
     for _ in range(args.repeats):
@@ -81,15 +109,12 @@ def main() -> None:
             record(name, *_timed(_study(root / f"r{k}", workers, args)))
         empty = Batch("evasive", _study(root / "x", 2, args).scenario_config(), "angle", ())
         with LocalPool() as pool:
-            t0 = time.perf_counter()
-            list(pool([empty] * 2, 2))
-            times.setdefault("pool start-up", []).append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            list(pool([empty] * 2, 2))
-            times.setdefault("pool warm round trip", []).append(time.perf_counter() - t0)
             for phase in ("cold", "warm"):
                 k += 1
                 record(f"local-2 pool {phase}", *_timed(_study(root / f"r{k}", 2, args), backend=pool))
+            t0 = time.perf_counter()
+            list(pool([empty] * 2, 2))
+            times.setdefault("pool warm round trip", []).append(time.perf_counter() - t0)
         backend = RayBackend(num_cpus=2, log_to_driver=False)
         t0 = time.perf_counter()
         backend.start(2)
@@ -105,6 +130,23 @@ def main() -> None:
         list(backend([empty] * 200, 2))
         times.setdefault("task round trip", []).append((time.perf_counter() - t0) / 200)
         backend.close()
+    sweep: dict[str, float] = {}
+    if args.sweep:
+        tables: set[bytes] = set()
+        seconds, table = _timed_sweep(args.sweep, root / "sweep-local")  # a fresh LocalPool, as the CLI
+        sweep["sweep local"] = seconds
+        tables.add(table)
+        cfg = load_sweep(args.sweep)
+        n_sweep = sum(len(make_jobs(cfg.study_config(r, root, 2))) for r in cfg.rows())
+        with RayBackend(num_cpus=2, log_to_driver=False) as backend:
+            backend.start(2)
+            for phase in ("cold", "warm"):
+                seconds, table = _timed_sweep(args.sweep, root / f"sweep-ray-{phase}", backend=backend,
+                                              batch_size=default_batch_size(n_sweep, 2))
+                sweep[f"sweep ray {phase}"] = seconds
+                tables.add(table)
+        sweep["episodes"] = n_sweep
+        sweep["identical"] = len(tables) == 1
     one = run_batch(Batch("evasive", _study(root / "x", 1, args).scenario_config(), "angle",
                           tuple(make_jobs(_study(root / "x", 1, args))[:1])))
     result_bytes = len(pickle.dumps(one))
@@ -118,24 +160,34 @@ def main() -> None:
            "ray_overhead_per_episode_ms": 1e3 * med["task round trip"] / default_batch_size(n, 2),
            "episode_result_kib": result_bytes / 1024, "backends": rows, "repeats": args.repeats,
            "kpis_identical": len(digests) == 1, "load_average": os.getloadavg(),
-           "pool_start_up_s": med["pool start-up"], "pool_warm_round_trip_s": med["pool warm round trip"],
+           "first_worker_ready_s": first, "further_worker_after_first_s": further,
+           "later_pool_first_worker_ready_s": later_first, "later_pool_further_worker_s": later_further,
+           "pool_warm_round_trip_s": med["pool warm round trip"],
            "speedup_2_vs_1_workers": med["local-1 warm"] / med["local-2 pool warm"],
-           "local_pool_vs_warm_ray": med["local-2 pool warm"] / med["ray-2 warm"], "calibration": calibration_line()}
+           "local_pool_vs_warm_ray": med["local-2 pool warm"] / med["ray-2 warm"], "sweep": sweep,
+           "calibration": calibration_line()}
     if args.json:
         print(json.dumps(out, indent=2))
         return
     print(f"study: evasive, {n} episodes of {args.duration:g} s; median of {args.repeats} run(s); "
           f"load average {out['load_average'][0]:.1f}")
-    print(f"{'backend':<13} {'run_study [s]':>14} {'episodes/s':>11}")
+    print(f"{'backend':<17} {'run_study [s]':>14} {'episodes/s':>11}")
     for name, r in rows.items():
-        print(f"{name:<13} {r['seconds']:>14.2f} {r['episodes_per_s']:>11.2f}")
+        print(f"{name:<17} {r['seconds']:>14.2f} {r['episodes_per_s']:>11.2f}")
     print(f"2 vs 1 workers (local-1 warm / local-2 pool warm): {out['speedup_2_vs_1_workers']:.2f}x; local pool warm "
-          f"/ Ray warm: {out['local_pool_vs_warm_ray']:.2f}; pool start-up (2 workers, empty batches) "
-          f"{out['pool_start_up_s']:.2f} s, on the warm pool {out['pool_warm_round_trip_s'] * 1e3:.1f} ms")
+          f"/ Ray warm: {out['local_pool_vs_warm_ray']:.2f}")
+    print(f"worker start-up (2 workers): first pool: first worker ready after {first:.2f} s, the other "
+          f"{further:.3f} s later; a later pool: {later_first:.3f} s / {later_further:.3f} s; warm pool round "
+          f"trip {out['pool_warm_round_trip_s'] * 1e3:.1f} ms")
     print(f"ray.init (local instance, 2 CPUs): {out['ray_init_s']:.1f} s; task round trip "
           f"{out['ray_task_round_trip_ms']:.2f} ms; batch size {out['batch_size']} -> "
           f"{out['ray_overhead_per_episode_ms']:.2f} ms per episode; an episode result is "
           f"{out['episode_result_kib']:.0f} KiB; kpis.json identical across runs: {out['kpis_identical']}")
+    if sweep:
+        print(f"sweep {args.sweep} ({sweep['episodes']:.0f} episodes): local {sweep['sweep local']:.1f} s, Ray "
+              f"cold {sweep['sweep ray cold']:.1f} s, Ray warm {sweep['sweep ray warm']:.1f} s -> local / Ray "
+              f"warm {sweep['sweep local'] / sweep['sweep ray warm']:.2f}; sweep.json identical: "
+              f"{bool(sweep['identical'])}")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ driving for evasive); any other name is an arbitration spec for
 Execution. The jobs (condition, driver, event seed) are grouped into batches; :func:`run_batch` is a pure
 function of one batch (no files, no global state that changes results) returning one :class:`EpisodeResult`
 per job. A *backend* maps :func:`run_batch` over batches and yields results as they complete:
-:func:`local_backend` (a ``spawn`` process pool; in-process for one worker) is the default; a Ray backend
+:class:`LocalPool` (a process pool kept for the whole command, its workers forked from a fork server that
+imported the package once; in-process for one worker) is the default; a Ray backend
 (:mod:`sharedenv.study.ray_backend`) has the same signature. The main process writes each result atomically
 under ``out/episodes/`` (``<condition>/<driver>_e<k>.npz`` episode log, then ``.json`` with the job
 fingerprint, the log digest and the KPIs, :mod:`sharedenv.study.storage`); a rerun with the same configuration
@@ -36,14 +37,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import multiprocessing.context
+import os
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,9 +59,11 @@ from sharedenv.files import write_atomic
 from sharedenv.kpi import EpisodeKpis, episode_kpis
 from sharedenv.study.digest import _fingerprint, code_digest
 from sharedenv.study.jobs import Batch, EpisodeResult, Job, StudyConfig, StudyConfigError, arbitration_for, make_jobs
-from sharedenv.study.report import EpisodeRecord, write_report
 from sharedenv.study.storage import _load, _store, claim_study_folder
 from sharedenv.world.scenario import ScenarioConfig
+
+if TYPE_CHECKING:   # the report (statistics, scipy) is imported where it is used: pool workers never need it
+    from sharedenv.study.report import EpisodeRecord
 
 __all__ = ["StudyResult", "Backend", "LocalPool", "run_episode", "run_batch", "local_backend", "run_study",
            "kpi_table"]
@@ -150,29 +155,58 @@ Backend = Callable[[Sequence[Batch], int], Iterator[list[EpisodeResult]]]
 results as soon as they are done (in any order)."""
 
 
-class LocalPool:
-    """The local backend: one ``spawn`` process pool for the whole command (a sweep's studies share it).
+_PRELOAD = ("sharedenv.study.run", "sharedenv.envs.shared_control")
+"""Modules the pool's fork server imports once (the worker code and the env with its compiled kernels)."""
 
-    Created on first use with ``workers`` processes and kept until :meth:`close` (or the ``with`` block ends),
-    so the workers import sharedenv, load the compiled kernels and build their envs once per command, not once
-    per study. ``workers <= 1`` (or a single batch) runs in this process. Thread-safe: a sweep's rows run
-    concurrently, their batches interleaved in the one pool (``concurrent`` = True tells :mod:`sharedenv.study.sweep`).
+
+def _pool_context() -> multiprocessing.context.BaseContext:
+    """The start method of the pool's workers: ``forkserver`` where the platform has it (Linux, macOS), with
+    :data:`_PRELOAD` imported once by the fork server, so every worker is forked from an already-imported
+    process instead of re-importing everything as a ``spawn`` worker does; else (Windows) ``spawn``.
+
+    The fork server is one per process (:mod:`multiprocessing`): if something else started it before (e.g.
+    a stable-baselines3 ``SubprocVecEnv``), its workers import the modules themselves, with the same results.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(_PRELOAD))
+    return ctx
+
+
+class LocalPool:
+    """The local backend: one process pool for the whole command (a sweep's studies share it).
+
+    Created on first use (or by :meth:`start`) with ``workers`` processes and kept until :meth:`close` (or
+    the ``with`` block ends), so the workers import sharedenv, load the compiled kernels and build their envs
+    once per command, not once per study. The workers are forked from a fork server that imported the
+    package once (:func:`_pool_context`). ``workers <= 1`` (or a single batch) runs in this process.
+    Thread-safe: a sweep's rows run concurrently, their batches interleaved in the one pool (``concurrent``
+    = True tells :mod:`sharedenv.study.sweep`).
     """
 
     concurrent = True
 
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
-        self._size = 0
         self._lock = threading.Lock()
 
     def _executor(self, workers: int) -> ProcessPoolExecutor:
         with self._lock:
             if self._pool is None:
-                ctx = multiprocessing.get_context("spawn")
-                self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
-                self._size = workers
+                self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(),
+                                                 initializer=_worker_init)
             return self._pool
+
+    def start(self, workers: int) -> list[Future[tuple[int, float]]]:
+        """Create the pool and start its ``workers`` processes now, in the background, so their start-up
+        overlaps this process's own work (reading the configuration, checking stored episodes); nothing
+        for ``workers <= 1`` or a pool that exists already. Returns one future per started process,
+        ``(pid, time.time() at which its initializer had finished)`` (any worker may serve any of them)."""
+        if workers <= 1 or self._pool is not None:
+            return []
+        pool = self._executor(workers)
+        return [pool.submit(_worker_ready) for _ in range(workers)]
 
     def __call__(self, batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
         if workers <= 1 or (len(batches) <= 1 and self._pool is None):
@@ -205,16 +239,30 @@ class LocalPool:
 
 
 def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
-    """Run batches in this process (workers = 1) or in a ``spawn`` process pool that lives for this call."""
+    """Run batches in this process (workers = 1) or in a process pool that lives for this call."""
     with LocalPool() as pool:
         yield from pool(batches, workers)
 
 
+_READY_AT = 0.0
+"""``time.time()`` at which this pool worker's initializer finished (0 in the main process)."""
+
+
 def _worker_init() -> None:
     """Pool-worker initializer: ignore Ctrl-C (the main process stops the pool) and load the env code and its
-    compiled kernels before the first batch arrives."""
+    compiled kernels before the first batch arrives (already loaded in a worker forked from the fork server)."""
+    global _READY_AT
     _ignore_sigint()
     import sharedenv.envs.shared_control  # noqa: F401
+    _READY_AT = time.time()
+
+
+def _worker_ready(hold: float = 0.05) -> tuple[int, float]:
+    """A pool task: this worker's process id and when it became ready (:data:`_READY_AT`), returned after
+    ``hold`` seconds, so that the start-up tasks of :meth:`LocalPool.start` spread over the workers as they come
+    up (their first batches wait at most that long)."""
+    time.sleep(hold)
+    return os.getpid(), _READY_AT
 
 
 def _ignore_sigint() -> None:
@@ -277,11 +325,16 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     Args:
         config: the study.
         progress: show a tqdm progress bar on stderr.
-        backend: how batches are executed (default :func:`local_backend`).
+        backend: how batches are executed (default: a :class:`LocalPool` for this call).
         batch_size: jobs per batch (1 for the local pool; larger amortises a remote backend's overhead).
     """
+    from sharedenv.study.report import EpisodeRecord, write_report
+
     if config.recorded:
         return _score_recorded(config)
+    if backend is None:
+        with LocalPool() as pool:
+            return run_study(config, progress, pool, batch_size)
     t_start = time.perf_counter()
     out = Path(config.out)
     claim_study_folder(out)
@@ -289,6 +342,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     scenario = config.scenario_config()
     kpi = config.kpi_config()
     jobs = make_jobs(config)
+    if isinstance(backend, LocalPool) and len(jobs) > 1:
+        backend.start(config.workers)  # the workers start while this process checks the stored episodes
     code = code_digest()
     prints = {j: _fingerprint(j, config.use_case, scenario, config.action_mode, code) for j in jobs}
     kpis_of: dict[Job, EpisodeKpis] = {}
@@ -313,7 +368,7 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     bar = tqdm(total=len(jobs), initial=resumed, desc=f"{config.use_case} study", unit="ep",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
     try:
-        for results in (backend or local_backend)(batches, config.workers):
+        for results in backend(batches, config.workers):
             for r in results:
                 _store(r, root, prints[r.job])
                 kpis_of[r.job], wall[r.job] = r.kpis, r.wall_time
@@ -364,6 +419,8 @@ def _recorded_records(config: StudyConfig) -> dict[str, list[tuple[EpisodeRecord
     A session counts for the condition the population file names; its log must have been recorded in this
     use case under that condition's arbitration (``meta["arbitration"]``), else StudyConfigError. Sessions of
     conditions that the study does not run are left out. A log's seed is ``meta["seed"]`` (else its index)."""
+    from sharedenv.study.report import EpisodeRecord
+
     out: dict[str, list[tuple[EpisodeRecord, Path]]] = {c: [] for c in config.conditions}
     kpi = config.kpi_config()
     for spec in config.selected_drivers():
@@ -406,6 +463,8 @@ def _score_recorded(config: StudyConfig) -> StudyResult:
     A log's condition is ``meta["condition"]`` if present, else the study condition whose arbitration is
     ``meta["arbitration"]``; its seed is ``meta["seed"]`` (or its file index). ``n_events`` does not apply.
     """
+    from sharedenv.study.report import EpisodeRecord, write_report
+
     t_start = time.perf_counter()
     claim_study_folder(Path(config.out))
     sessions = config.recorded_sessions()

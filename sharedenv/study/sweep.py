@@ -439,7 +439,7 @@ def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: B
         concurrent = bool(getattr(backend, "concurrent", False)) and workers > 1 and len(studies) > 1
         if concurrent:
             assert isinstance(backend, LocalPool)
-            backend._executor(workers)       # one pool before the rows start, so no row runs in this process
+            backend.start(workers)       # one pool before the rows start, so no row runs in this process
             with ThreadPoolExecutor(max_workers=len(studies)) as rows_pool:
                 futures = [rows_pool.submit(run_study, study, False, backend, batch_size) for _, study in studies]
                 results = [f.result() for f in futures]
