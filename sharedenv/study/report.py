@@ -859,9 +859,12 @@ def plot_trace(log: EpisodeLog, use_case: str, path: str | Path, config: KpiConf
 
 def write_report(results: Mapping[str, Sequence[EpisodeRecord]], use_case: str, out_dir: str | Path,
                  reference: str | None = None, trace: EpisodeLog | None = None,
-                 config: KpiConfig = _DEFAULT_CONFIG, order: Sequence[str] | None = None) -> dict[str, Path]:
+                 config: KpiConfig = _DEFAULT_CONFIG, order: Sequence[str] | None = None,
+                 trace_figure: Path | None = None) -> dict[str, Path]:
     """Write kpis.json, events.csv, report.md and the figures into ``out_dir``; return their paths. ``order``:
-    the conditions' order in tables, figures and events.csv (default: reference first, then by name)."""
+    the conditions' order in tables, figures and events.csv (default: reference first, then by name).
+    ``trace_figure``: ``out_dir/trace.png`` written already by :func:`plot_trace` (a study draws it while its
+    other episodes still run); then ``trace`` is not drawn again."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     kpis = build_kpis(results, use_case, reference, config, order=order)
@@ -875,8 +878,11 @@ def write_report(results: Mapping[str, Sequence[EpisodeRecord]], use_case: str, 
     metric = _main_metric(use_case).upper()
     figures = {f"Safety assessment (cf. Fig. {fig_no[0]})": "safety.png",
                f"{metric} and lateral deviation (cf. Fig. {fig_no[1]})": "distributions.png"}
-    if trace is not None:
+    if trace_figure is not None:
+        paths["trace"] = trace_figure
+    elif trace is not None:
         paths["trace"] = plot_trace(trace, use_case, out / "trace.png", config)
+    if "trace" in paths:
         figures[f"Time traces of one episode (cf. Fig. {fig_no[2]})"] = "trace.png"
     paths["report"] = out / "report.md"
     write_atomic(paths["report"], render_report(kpis, figures))

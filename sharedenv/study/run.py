@@ -301,13 +301,37 @@ def _percentiles(a: Sequence[float]) -> dict[str, float | None]:
             "max": float(arr.max()), "total": float(arr.sum())}
 
 
-def _trace_job(config: StudyConfig, jobs: Sequence[Job], kpis: Mapping[Job, EpisodeKpis]) -> Job:
-    """The first episode (driver, event order) of ``shared`` (else the first condition) with an event in which
-    the ego left its lane or that was not safe (else any event, else the first episode)."""
-    cond = "shared" if "shared" in config.conditions else config.conditions[0]
-    mine = [j for j in jobs if j.condition == cond]
-    telling = (j for j in mine if any(e.entered or e.outcome != "safe" for e in kpis[j].events))
-    return next(telling, next((j for j in mine if kpis[j].events), mine[0]))
+class _TraceChoice:
+    """The trace episode, chosen as the episodes come in: the first episode (driver, event order) of ``shared``
+    (else the first condition) with an event in which the ego left its lane or that was not safe (else any
+    event, else the first episode). :meth:`update` names it as soon as every episode before it is known, so
+    its figure is drawn while the others still run; None until then."""
+
+    def __init__(self, config: StudyConfig, jobs: Sequence[Job]) -> None:
+        cond = "shared" if "shared" in config.conditions else config.conditions[0]
+        self._mine = [j for j in jobs if j.condition == cond]
+        self._known = 0
+        """The episodes before this index are known and not telling."""
+
+    def update(self, kpis: Mapping[Job, EpisodeKpis]) -> Job | None:
+        mine = self._mine
+        while self._known < len(mine) and mine[self._known] in kpis:
+            j = mine[self._known]
+            if any(e.entered or e.outcome != "safe" for e in kpis[j].events):
+                return j
+            self._known += 1
+        if self._known < len(mine):
+            return None
+        return next((j for j in mine if kpis[j].events), mine[0])
+
+
+def _plot_trace(job: Job, root: Path, config: StudyConfig) -> Path:
+    """Draw ``trace.png`` of a stored episode into the study folder (``root`` = its ``episodes/``)."""
+    from sharedenv.study.report import plot_trace
+
+    log = EpisodeLog.load(root / f"{job.stem}.npz")
+    with _REPORT_LOCK:
+        return plot_trace(log, config.use_case, root.parent / "trace.png", config.kpi_config())
 
 
 def kpi_table(kpis: Mapping[str, Any]) -> str:
@@ -367,6 +391,9 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
 
     bar = tqdm(total=len(jobs), initial=resumed, desc=f"{config.use_case} study", unit="ep",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    choice = _TraceChoice(config, jobs) if jobs else None
+    trace_job = choice.update(kpis_of) if choice else None
+    trace_figure = _plot_trace(trace_job, root, config) if trace_job else None
     try:
         for results in backend(batches, config.workers):
             for r in results:
@@ -374,6 +401,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
                 kpis_of[r.job], wall[r.job] = r.kpis, r.wall_time
                 solve_ms.append(r.log["nmpc_ms"][r.log["nmpc_status"] >= 0])
                 bar.update(1)
+            if choice and trace_figure is None and (trace_job := choice.update(kpis_of)) is not None:
+                trace_figure = _plot_trace(trace_job, root, config)  # meanwhile the workers go on
     finally:
         bar.close()
     records = {c: [EpisodeRecord(j.driver.name, j.seed, kpis_of[j]) for j in jobs if j.condition == c]
@@ -384,16 +413,19 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     empty = [c for c, r in records.items() if not r]
     if empty:
         raise StudyConfigError("conditions", f"no episode of condition(s) {empty} in {config.drivers}")
-    trace_job = _trace_job(config, jobs, kpis_of) if jobs else None
-    if trace_job is not None:
-        trace = EpisodeLog.load(root / f"{trace_job.stem}.npz")
+    trace: EpisodeLog | None = None
+    if choice is not None:
+        trace_job = choice.update(kpis_of)
+        assert trace_job is not None  # every episode is known now
+        trace_figure = trace_figure or _plot_trace(trace_job, root, config)
         trace_info: dict[str, Any] = {"condition": trace_job.condition, "driver": trace_job.driver.name,
                                       "seed": trace_job.seed}
     else:
         cond, path = _first_recorded(config, recorded)
         trace, trace_info = EpisodeLog.load(path), {"condition": cond, "file": str(path)}
     with _REPORT_LOCK:     # matplotlib is not thread-safe: a sweep's concurrent rows report one at a time
-        paths = write_report(records, config.use_case, out, trace=trace, config=kpi, order=config.conditions)
+        paths = write_report(records, config.use_case, out, trace=trace, config=kpi, order=config.conditions,
+                             trace_figure=trace_figure)
     kpis = json.loads(paths["kpis"].read_text(encoding="utf-8"))
     paths["study"] = out / "study.json"
     ms = np.concatenate(solve_ms) if solve_ms else np.zeros(0)

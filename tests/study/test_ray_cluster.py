@@ -1,11 +1,11 @@
 """Ray backend on a simulated multi-node cluster on loopback: a study spread over the nodes, and one whose worker
 node is removed mid-study, both give the local backend's kpis.json and events.csv byte for byte.
 
-The cluster (``ray.cluster_utils.Cluster``, all in this machine): a head node without CPUs (it runs the GCS and
-this driver's raylet, so no task runs there) and two worker nodes with one CPU each, every node advertising the
-loopback address (a sandbox's own interface address may not be reachable from its other nodes), small object
-stores, no dashboard, no token authentication (nothing is written to ``~/.ray``). The study is the small evasive
-one of test_ray_backend.py (2 drivers × 1 event × 2 conditions of 12 s) in four one-episode tasks.
+The cluster (``ray.cluster_utils.Cluster``, all in this machine): a head node (the GCS and this driver's raylet)
+and a worker node, one CPU each, both advertising the loopback address (a sandbox's own interface address may not
+be reachable from its other nodes), small object stores, no dashboard, no token authentication (nothing is
+written to ``~/.ray``). The study is the small evasive one of test_ray_backend.py (2 drivers × 1 event × 2
+conditions of 12 s) in four one-episode tasks.
 """
 
 from __future__ import annotations
@@ -42,25 +42,30 @@ def small(out: Path, workers: int = 2) -> StudyConfig:
 
 @pytest.fixture(scope="module")
 def cluster():
-    """Head (0 CPUs) + two worker nodes (1 CPU each) on loopback; this process connected as the driver."""
+    """Head + one worker node (1 CPU each) on loopback; this process connected as the driver."""
     saved = os.environ.pop("RAY_ADDRESS", None)
     temp = tempfile.mkdtemp(prefix="se_rc_")  # short: Ray's socket paths have a length limit
-    c = cluster_utils.Cluster(initialize_head=True, enable_token_auth=False,
-                              head_node_args={**NODE, "num_cpus": 0, "include_dashboard": False, "temp_dir": temp})
-    workers = [c.add_node(**NODE) for _ in range(2)]
-    c.wait_for_nodes()
-    backend = RayBackend(address=c.address, log_to_driver=False)
-    backend.start()
-    try:
-        assert backend.cpus() == 2
-        assert {n["NodeManagerAddress"] for n in ray.nodes()} == {LOOPBACK}
-        yield c, workers
-    finally:
-        backend.close()
-        c.shutdown()
-        shutil.rmtree(temp, ignore_errors=True)
-        if saved is not None:
-            os.environ["RAY_ADDRESS"] = saved
+    with pytest.MonkeyPatch.context() as mp:
+        # ray.init resolves a loopback address to this host's outward one (services.resolve_ip_for_localhost),
+        # on which a loopback-only GCS does not listen; with the flag behind RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER
+        # off (read by this driver only, after ray is imported) the loopback address stays as it is
+        mp.setattr(ray._private.ray_constants, "ENABLE_RAY_CLUSTER", False)
+        c = cluster_utils.Cluster(initialize_head=True, enable_token_auth=False,
+                                  head_node_args={**NODE, "include_dashboard": False, "temp_dir": temp})
+        backend = RayBackend(address=c.address, log_to_driver=False)
+        try:
+            worker = c.add_node(**NODE)
+            c.wait_for_nodes()
+            backend.start()
+            assert backend.cpus() == 2
+            assert {n["NodeManagerAddress"] for n in ray.nodes()} == {LOOPBACK}
+            yield c, worker
+        finally:
+            backend.close()
+            c.shutdown()
+            shutil.rmtree(temp, ignore_errors=True)
+            if saved is not None:
+                os.environ["RAY_ADDRESS"] = saved
 
 
 @pytest.fixture(scope="module")
@@ -105,15 +110,14 @@ def test_a_study_spread_over_two_nodes_gives_the_local_bytes(cluster, reference,
     assert result.episodes_run == 4
     done = _attempts(marks, "done")
     assert len(done) == 4 and len({b for b, _ in done}) == 4  # every batch ran once
-    assert len({n for _, n in done}) == 2                      # on both worker nodes
+    assert len({n for _, n in done}) == 2                      # on both nodes
     _same(tmp_path / "ray", reference)
 
 
 def test_a_worker_node_removed_mid_study_gives_the_local_bytes(cluster, reference, tmp_path):
-    """The victim node's first task stalls; once it has started, the node is removed (its raylet and workers
-    killed): the lost task is re-run on the surviving node and the study's files are the local ones."""
-    c, workers = cluster
-    victim = workers[-1]
+    """The worker node's first task stalls; once it has started, the node is removed (its raylet and workers
+    killed): the lost task is re-run on the head node and the study's files are the local ones."""
+    c, victim = cluster
     marks = tmp_path / "marks"
     marks.mkdir()
     task = functools.partial(marking_run_batch, marks=str(marks), stall_on=victim.node_id)
