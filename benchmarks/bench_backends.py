@@ -48,9 +48,9 @@ from pathlib import Path
 from calibration import calibration_line
 
 from sharedenv.study.jobs import Batch, StudyConfig, make_jobs
-from sharedenv.study.ray_backend import RayBackend, default_batch_size
 from sharedenv.study.run import LocalPool, run_batch, run_study
-from sharedenv.study.sweep import load_sweep, run_sweep
+
+# Ray and the sweep (scipy) are imported in main(): a pool worker runs this file's top level again
 
 
 def _study(out: Path, workers: int, args: argparse.Namespace) -> StudyConfig:
@@ -68,12 +68,14 @@ def _start_up(workers: int = 2) -> tuple[float, float]:
     """(first worker ready, last worker ready - first) [s] of a fresh pool, from ``start`` on."""
     with LocalPool() as pool:
         t0 = time.time()
-        ready = dict(f.result() for f in pool.start(workers))
-    times = sorted(ready.values())
-    return times[0] - t0, (times[-1] - times[0]) if len(times) == workers else float("nan")
+        pool.start(workers)
+        ready = [t for _, t in pool.ready()]
+    return ready[0] - t0, ready[-1] - ready[0]
 
 
 def _timed_sweep(path: str, out: Path, **kw: object) -> tuple[float, bytes]:
+    from sharedenv.study.sweep import load_sweep, run_sweep
+
     t0 = time.perf_counter()
     run_sweep(load_sweep(path), out, workers=2, progress=False, **kw)  # type: ignore[arg-type]
     return time.perf_counter() - t0, (out / "sweep.json").read_bytes()
@@ -88,6 +90,9 @@ def main() -> None:
     ap.add_argument("--sweep", default=None, metavar="FILE", help="also time this sweep: local pool vs Ray")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    from sharedenv.study.ray_backend import RayBackend, default_batch_size
+    from sharedenv.study.sweep import load_sweep
+
     print(calibration_line(), file=sys.stderr)
     os.environ.pop("RAY_ADDRESS", None)
     root = Path(tempfile.mkdtemp(prefix="se_bench_"))

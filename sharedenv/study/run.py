@@ -44,7 +44,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -166,6 +166,9 @@ def _pool_context() -> multiprocessing.context.BaseContext:
 
     The fork server is one per process (:mod:`multiprocessing`): if something else started it before (e.g.
     a stable-baselines3 ``SubprocVecEnv``), its workers import the modules themselves, with the same results.
+    As with ``spawn``, a worker runs the main script's top level again (as ``__mp_main__``; not for
+    ``python -m`` modules such as ``python -m sharedenv.cli``), so a script that uses the pool imports its
+    heavy modules inside its main function.
     """
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
@@ -189,24 +192,38 @@ class LocalPool:
 
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
+        self._size = 0
+        self._ready: Any = None
+        """Queue on which every worker reports ``(pid, time.time())`` when its initializer has finished."""
         self._lock = threading.Lock()
 
     def _executor(self, workers: int) -> ProcessPoolExecutor:
         with self._lock:
             if self._pool is None:
-                self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(),
-                                                 initializer=_worker_init)
+                ctx = _pool_context()
+                self._ready = ctx.Queue()
+                self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                                 initargs=(self._ready,))
+                self._size = workers
             return self._pool
 
-    def start(self, workers: int) -> list[Future[tuple[int, float]]]:
-        """Create the pool and start its ``workers`` processes now, in the background, so their start-up
-        overlaps this process's own work (reading the configuration, checking stored episodes); nothing
-        for ``workers <= 1`` or a pool that exists already. Returns one future per started process,
-        ``(pid, time.time() at which its initializer had finished)`` (any worker may serve any of them)."""
+    def start(self, workers: int) -> None:
+        """Create the pool and start its ``workers`` processes now (nothing for ``workers <= 1`` or a pool that
+        exists already): they come up in the background while this process does its own work (reading the
+        configuration, checking the stored episodes)."""
         if workers <= 1 or self._pool is not None:
-            return []
+            return
         pool = self._executor(workers)
-        return [pool.submit(_worker_ready) for _ in range(workers)]
+        for _ in range(workers):     # the executor starts one process per task while none is idle
+            pool.submit(int)
+
+    def ready(self, timeout: float = 60.0) -> list[tuple[int, float]]:
+        """Wait until every worker of the pool has started; ``(pid, time.time() at which its initializer had
+        finished)`` per worker, in that order ([] without a pool). Raises ``queue.Empty`` after ``timeout`` s."""
+        if self._pool is None:
+            return []
+        reports = [self._ready.get(timeout=timeout) for _ in range(self._size)]
+        return sorted(reports, key=lambda r: r[1])
 
     def __call__(self, batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
         if workers <= 1 or (len(batches) <= 1 and self._pool is None):
@@ -229,7 +246,7 @@ class LocalPool:
         with self._lock:
             if self._pool is not None:
                 self._pool.shutdown(wait=True, cancel_futures=True)
-                self._pool = None
+                self._pool, self._ready = None, None
 
     def __enter__(self) -> LocalPool:
         return self
@@ -244,25 +261,13 @@ def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[Episo
         yield from pool(batches, workers)
 
 
-_READY_AT = 0.0
-"""``time.time()`` at which this pool worker's initializer finished (0 in the main process)."""
-
-
-def _worker_init() -> None:
-    """Pool-worker initializer: ignore Ctrl-C (the main process stops the pool) and load the env code and its
-    compiled kernels before the first batch arrives (already loaded in a worker forked from the fork server)."""
-    global _READY_AT
+def _worker_init(ready: Any) -> None:
+    """Pool-worker initializer: ignore Ctrl-C (the main process stops the pool), load the env code and its
+    compiled kernels before the first batch arrives (already loaded in a worker forked from the fork server),
+    then report ``(pid, time.time())`` on ``ready``."""
     _ignore_sigint()
     import sharedenv.envs.shared_control  # noqa: F401
-    _READY_AT = time.time()
-
-
-def _worker_ready(hold: float = 0.05) -> tuple[int, float]:
-    """A pool task: this worker's process id and when it became ready (:data:`_READY_AT`), returned after
-    ``hold`` seconds, so that the start-up tasks of :meth:`LocalPool.start` spread over the workers as they come
-    up (their first batches wait at most that long)."""
-    time.sleep(hold)
-    return os.getpid(), _READY_AT
+    ready.put((os.getpid(), time.time()))
 
 
 def _ignore_sigint() -> None:
