@@ -1,6 +1,6 @@
 """Env steps per second and real-time factor: sharedenv vs highway-env's two-way road, in one process.
 
-    .venv/bin/python benchmarks/bench_env.py [--steps 2000] [--repeats 3] [--json]
+    .venv/bin/python benchmarks/bench_env.py [--steps 2000] [--repeats 3] [--resets 200] [--json]
 
 Measured for both ids with ``arbitration="manual"`` (no NMPC: the 1 kHz loop, world, observation and log) and
 with the paper's arbitration (``fuzzy`` / ``rules`` + the NMPC every step). The peer is highway-env's two-way road
@@ -17,6 +17,7 @@ import json
 import os
 import statistics
 import sys
+import time
 from typing import Any
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
@@ -53,11 +54,22 @@ def _run(env: gym.Env, steps: int, dt: float, seed: int) -> tuple[float, float]:
     return rate, rate * dt
 
 
+def _reset_ms(env: gym.Env, resets: int) -> float:
+    """Median wall time of one ``reset(seed=k)`` [ms] over ``resets`` seeds (a new event drawn each time)."""
+    times = []
+    for k in range(resets):
+        t0 = time.perf_counter()
+        env.reset(seed=k)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="steps per run (default 2000)")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved runs per case (default 3)")
     parser.add_argument("--peer-steps", type=int, default=300, help="steps per peer run (default 300)")
+    parser.add_argument("--resets", type=int, default=200, help="seeded resets timed per env (default 200)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = parser.parse_args(argv)
     print(calibration_line(), file=sys.stderr)
@@ -81,12 +93,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     peer_rtf = result["highway-env two-way 100 Hz (peer)"]["real_time_factor"]
     for entry in result.values():
         entry["rtf_vs_peer"] = entry["real_time_factor"] / peer_rtf
+    resets = {}
+    for name, (env, _, _) in cases.items():
+        if "peer" not in name and "manual" not in name:
+            step_ms = 1e3 / result[name]["steps_per_s"]
+            reset_ms = _reset_ms(env, args.resets)
+            resets[name] = {"reset_ms": reset_ms, "step_ms": step_ms, "reset_per_step": reset_ms / step_ms}
+    result["resets"] = resets
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         print(f"{'case':40s} {'steps/s':>10s} {'real-time x':>12s} {'vs peer':>9s}")
         for name, e in result.items():
-            print(f"{name:40s} {e['steps_per_s']:10.0f} {e['real_time_factor']:12.1f} {e['rtf_vs_peer']:9.1f}")
+            if name != "resets":
+                print(f"{name:40s} {e['steps_per_s']:10.0f} {e['real_time_factor']:12.1f} {e['rtf_vs_peer']:9.1f}")
+        for name, r in resets.items():
+            print(f"reset {name}: median {r['reset_ms']:.3f} ms = {r['reset_per_step']:.2f} shared-control steps "
+                  f"({r['step_ms']:.3f} ms each, same run)")
     return result
 
 

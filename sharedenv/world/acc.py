@@ -8,6 +8,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numba import njit
 
 from sharedenv.validation import check_fields, one_of, ranged
 
@@ -79,28 +80,39 @@ def acc_trajectory(params: AccParams, s0: float, v0: float, lead: tuple[float, f
         params: the ACC; s0, v0: initial arc length [m] and speed [m/s]; lead: (arc length at t = 0 [m], speed
             [m/s], half the sum of both lengths [m]) or None; n: samples; dt: step [s].
 
-    The law of :func:`acc_acceleration` is written out with local floats (the same expressions, so the result
-    is bit-identical; tests/world/test_sampling.py compares them): this loop runs ~800 times per corrective reset.
+    The loop (~800 steps per corrective reset) runs compiled (:func:`_acc_trajectory_kernel`): the law of
+    :func:`acc_acceleration` written out with the same IEEE operations in the same order, so the result is
+    bit-identical (tests/world/test_sampling.py compares them).
     """
-    out = [0.0] * n
-    s, v = s0, v0
-    v_set, k_speed, k_gap, k_rel = params.set_speed, params.k_speed, params.k_gap, params.k_rel
-    s_gap, t_gap, a_max, a_min = params.standstill_gap, params.time_gap, params.a_max, params.a_min
     lead_s0, v_lead, half = lead if lead is not None else (0.0, 0.0, 0.0)
+    return _acc_trajectory_kernel(float(s0), float(v0), lead is not None, float(lead_s0), float(v_lead),
+                                  float(half), int(n), float(dt), float(params.set_speed), float(params.k_speed),
+                                  float(params.k_gap), float(params.k_rel), float(params.standstill_gap),
+                                  float(params.time_gap), float(params.a_max), float(params.a_min))
+
+
+@njit(cache=True)
+def _acc_trajectory_kernel(s0: float, v0: float, has_lead: bool, lead_s0: float, v_lead: float, half: float,
+                           n: int, dt: float, v_set: float, k_speed: float, k_gap: float, k_rel: float,
+                           s_gap: float, t_gap: float, a_max: float, a_min: float) -> np.ndarray:
+    """The loop of :func:`acc_trajectory` (no fast-math: every operation rounds as in Python)."""
+    out = np.empty(n)
+    s, v = s0, v0
     for k in range(n):
         out[k] = s
         a = k_speed * (v_set - v)
-        if lead is not None:
-            gap = lead_s0 + v_lead * k * dt - s - half
+        if has_lead:
+            gap = lead_s0 + v_lead * float(k) * dt - s - half
             a_follow = k_gap * (gap - s_gap - t_gap * v) + k_rel * (v_lead - v)
             if a_follow < a:
                 a = a_follow
         a = a_max if a > a_max else (a_min if a < a_min else a)
         v_new = v + a * dt
-        v_new = v_new if v_new > 0.0 else 0.0           # max(0.0, ·) without the builtin call
+        v_new = v_new if v_new > 0.0 else 0.0
         s += 0.5 * (v + v_new) * dt
         v = v_new
-    return np.array(out)
+    return out
+
 
 class Acc:
     """The ego's ACC in one scenario: :func:`acc_acceleration` with its set-speed rule, and the driver's pedal.
