@@ -1,12 +1,13 @@
 """The native vector env against single envs, in one process and one run (ratios; never asserted in tests).
 
-    .venv/bin/python benchmarks/bench_vector.py [--steps 400] [--repeats 3] [--n 16] [--train-steps 0] [--json]
+    .venv/bin/python benchmarks/bench_vector.py [--steps 200] [--repeats 3] [--n 16] [--train-steps 0] [--json]
 
-Cases (passive driver, action 0; autoreset included): the single env (``gym.make``, one ``step`` per call) and
-``sharedenv.make_vec(id, n)``; steps/s counts env steps, per core = per CPU second of this process
-(``time.process_time``), so other jobs on the machine do not enter the ratio. ``--train-steps K`` also times
-``sharedenv train corrective --timesteps K`` with ``--n-envs 2`` (SubprocVecEnv) and with ``--n-envs n --vec
-native`` (wall time of ``model.learn`` as the command prints it, plus the whole command).
+Cases (passive driver, action 0; autoreset included): ``sharedenv.make_vec(id, n)`` with seeds 0..n-1 for
+``--steps`` batched steps, against the same n episodes in n single envs (``gym.make``, one ``step`` per call, one
+env after another), so both sides simulate the same situations; steps/s counts env steps, per core = per CPU
+second of this process (``time.process_time``), so other jobs on the machine do not enter the ratio.
+``--train-steps K`` also times ``sharedenv train corrective --timesteps K`` with ``--n-envs 2`` (SubprocVecEnv)
+and with ``--n-envs n --vec native`` (wall time of ``model.learn`` as the command prints it, plus the whole command).
 """
 
 from __future__ import annotations
@@ -29,29 +30,33 @@ import sharedenv
 from sharedenv.config import ENV_IDS
 
 
-def _single(env_id: str, steps: int, arbitration: str | None) -> tuple[float, float]:
+def _single(env_id: str, n: int, steps: int, arbitration: str | None) -> tuple[float, float]:
+    """The reference: the vector's N episodes (seeds 0..N-1, ``steps`` steps each) in N single envs, stepped
+    one env after another through ``gym.make``'s wrappers."""
     kw = {"arbitration": arbitration} if arbitration else {}
-    env = gym.make(env_id, **kw)
-    env.reset(seed=0)
+    envs = [gym.make(env_id, **kw) for _ in range(n)]
+    for i, env in enumerate(envs):
+        env.reset(seed=i)
     a = np.zeros(1, dtype=np.float32)
     w0, c0 = time.perf_counter(), time.process_time()
-    for _ in range(steps):
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-    return steps / (time.perf_counter() - w0), steps / (time.process_time() - c0)
+    for env in envs:
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+    return n * steps / (time.perf_counter() - w0), n * steps / (time.process_time() - c0)
 
 
 def _vector(env_id: str, n: int, steps: int, arbitration: str | None) -> tuple[float, float]:
+    """``sharedenv.make_vec(id, N)`` over the same episodes: ``steps`` batched steps (autoreset included)."""
     kw = {"arbitration": arbitration} if arbitration else {}
     vec = sharedenv.make_vec(env_id, n, **kw)
-    vec.reset(seed=0)
+    vec.reset(seed=list(range(n)))
     a = np.zeros((n, 1), dtype=np.float32)
-    calls = max(1, steps // n)
     w0, c0 = time.perf_counter(), time.process_time()
-    for _ in range(calls):
+    for _ in range(steps):
         vec.step(a)
-    return calls * n / (time.perf_counter() - w0), calls * n / (time.process_time() - c0)
+    return n * steps / (time.perf_counter() - w0), n * steps / (time.process_time() - c0)
 
 
 def _train(timesteps: int, extra: list[str]) -> tuple[float, float]:
@@ -68,7 +73,7 @@ def _train(timesteps: int, extra: list[str]) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=400, help="env steps per run and case (default 400)")
+    p.add_argument("--steps", type=int, default=200, help="steps per env, run and case (default 200)")
     p.add_argument("--repeats", type=int, default=3, help="interleaved runs (default 3)")
     p.add_argument("--n", type=int, default=16, help="envs of the vector env (default 16)")
     p.add_argument("--train-steps", type=int, default=0, help="also time sharedenv train (0 = skip)")
@@ -78,14 +83,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     rows: dict[str, dict[str, list[float]]] = {}
     cases = [(uc, arb) for uc in ("corrective", "evasive") for arb in (None, "manual")]
     for env_id, arb in [(ENV_IDS[uc], a) for uc, a in cases]:       # warm-up: compile, caches
-        _single(env_id, 20, arb)
+        _single(env_id, 2, 20, arb)
         _vector(env_id, 2, 20, arb)
     for _ in range(args.repeats):
         for uc, arb in cases:
             env_id = ENV_IDS[uc]
             name = f"{uc} {arb or 'shared'}"
             for kind in ("single", f"vector {args.n}"):
-                wall, cpu = (_single(env_id, args.steps, arb) if kind == "single"
+                wall, cpu = (_single(env_id, args.n, args.steps, arb) if kind == "single"
                              else _vector(env_id, args.n, args.steps, arb))
                 r = rows.setdefault(f"{name} | {kind}", {"wall": [], "cpu": []})
                 r["wall"].append(wall)

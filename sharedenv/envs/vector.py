@@ -76,6 +76,7 @@ class SharedControlVectorEnv(SyncVectorEnv):
         assert shape is not None
         self._dim = int(np.prod(shape))
         self._obs_list: list[Any] = self._env_obs
+        self._all_true = np.ones(num_envs, dtype=np.bool_)
 
     # -------------------------------------------------------------------------------------------- reset
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -108,30 +109,33 @@ class SharedControlVectorEnv(SyncVectorEnv):
 
     def _stack_infos(self, dicts: list[dict[str, Any]]) -> dict[str, Any] | None:
         """The batched infos of gymnasium's ``_add_info`` applied to every env in turn (same dtypes and masks),
-        built key by key when all envs report the same keys; None otherwise (then ``_add_info`` does it)."""
-        first = dicts[0]
-        keys = first.keys()
-        if any(d.keys() != keys for d in dicts):
+        built column by column when all envs report the same keys in the same order; None otherwise (then
+        ``_add_info`` does it)."""
+        keys = tuple(dicts[0])
+        if any(tuple(d) != keys for d in dicts):
             return None
-        n = self.num_envs
+        ones = self._all_true
         out: dict[str, Any] = {}
-        for key, value in first.items():
-            values = [d[key] for d in dicts]
+        for key, values in zip(keys, zip(*[d.values() for d in dicts], strict=True), strict=True):
+            value = values[0]
             kind = type(value)
-            if kind is dict:
-                arr: Any = self._stack_infos(values)
+            if kind is float or kind is int or kind is bool or issubclass(kind, np.number):
+                arr: Any = np.array(values, dtype=kind)
+            elif kind is dict:
+                arr = self._stack_infos(list(values))
                 if arr is None:
                     return None
-            elif kind in (int, float, bool) or issubclass(kind, np.number):
-                arr = np.array(values, dtype=kind)
             elif kind is np.ndarray:
                 arr = np.array(values, dtype=value.dtype)
             else:
-                arr = np.full(n, fill_value=None, dtype=object)
-                for i, v in enumerate(values):
-                    arr[i] = v
+                arr = np.empty(self.num_envs, dtype=object)      # filled with None
+                if all(type(v) is str for v in values):
+                    arr[:] = values
+                else:
+                    for i, v in enumerate(values):
+                        arr[i] = v
             out[key] = arr
-            out[f"_{key}"] = np.ones(n, dtype=np.bool_)
+            out[f"_{key}"] = ones.copy()
         return out
 
     def _step_all(self, actions: Any) -> tuple[tuple[Any, ...], list[int], list[tuple[Any, Any] | None]]:
