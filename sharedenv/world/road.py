@@ -113,6 +113,8 @@ class TwoWayRoad:
             x, y, h = self._piece_world(self._pieces[-1], s + seg_len, 0.0)
             s += seg_len
         self._single = len(self._pieces) == 1
+        self._kappa_array = np.array([p[2] for p in self._pieces])      # for curvature_profile
+        self._s0_array = np.array(self._s0)
         self.is_straight = all(p[2] == 0.0 for p in self._pieces)
         self._hint = 0
         self._network: Any = None
@@ -204,10 +206,10 @@ class TwoWayRoad:
 
     def curvature_profile(self, s: np.ndarray) -> np.ndarray:
         """Curvature [1/m] at each arc length of ``s`` (vectorised; for the NMPC horizon)."""
-        s = np.asarray(s, dtype=np.float64)
-        kappas = np.array([p[2] for p in self._pieces])
-        idx = np.clip(np.searchsorted(np.array(self._s0), s, side="right") - 1, 0, len(kappas) - 1)
-        return kappas[idx]
+        if self._single:
+            return np.full(np.shape(s), self._pieces[0][2])
+        idx = np.searchsorted(self._s0_array, np.asarray(s, dtype=np.float64), side="right") - 1
+        return self._kappa_array[np.maximum(idx, 0)]     # searchsorted - 1 <= len - 1: only the low end clips
 
     # ------------------------------------------------------------------ classification
     @staticmethod
