@@ -1,7 +1,7 @@
 """Study backends: episodes per second of one study on local 1 / 2 workers and Ray (2 CPUs); start-up; a sweep.
 
     .venv/bin/python benchmarks/bench_backends.py [--drivers 4] [--events 2] [--duration 20] [--repeats 1]
-        [--sweep scenarios/sweeps/authority.toml]
+    .venv/bin/python benchmarks/bench_backends.py --sweep scenarios/sweeps/authority.toml [--repeats 1]
 
 The study: evasive, ``--drivers`` × ``--events`` × {baseline, shared}, ``--duration`` s episodes, each run
 into a fresh folder (nothing resumed). Measured, each as the wall time of ``run_study`` (reports included):
@@ -21,10 +21,11 @@ into a fresh folder (nothing resumed). Measured, each as the wall time of ``run_
   build envs); the ``ray.init`` time is reported separately;
 * ``ray-2 warm``: the same study again on the same instance (workers and their envs reused).
 
-With ``--sweep FILE`` also the sweep (:func:`sharedenv.study.sweep.run_sweep`, reports and table included):
+With ``--sweep FILE`` the sweep instead (:func:`sharedenv.study.sweep.run_sweep`, reports and table included):
 ``sweep local`` as ``sharedenv sweep FILE --workers 2`` runs it (a fresh pool, cold), and on a local Ray
 instance with 2 CPUs started beforehand, ``sweep ray cold`` (its first sweep: Ray workers start) and
-``sweep ray warm`` (the next one); ``local sweep / Ray warm`` is the ratio. sweep.json must be identical.
+``sweep ray warm`` (the next one; batch size as the CLI picks it); ``local / Ray warm`` is the ratio (medians
+of ``--repeats``); sweep.json must be identical across all runs.
 
 Ray overhead per episode: the round trip of one task carrying an empty batch (submit, schedule, unpickle
 the batch with its scenario, run nothing, return the code digest), divided by the batch size; the size of
@@ -81,21 +82,53 @@ def _timed_sweep(path: str, out: Path, **kw: object) -> tuple[float, bytes]:
     return time.perf_counter() - t0, (out / "sweep.json").read_bytes()
 
 
+def _sweep(args: argparse.Namespace, root: Path, load_start: float) -> None:
+    """The ``--sweep`` mode: the sweep on a fresh local pool, and on a started Ray instance (cold, warm)."""
+    from sharedenv.study.ray_backend import RayBackend, default_batch_size
+    from sharedenv.study.sweep import load_sweep
+
+    cfg = load_sweep(args.sweep)
+    n = sum(len(make_jobs(cfg.study_config(r, root, 2))) for r in cfg.rows())
+    times: dict[str, list[float]] = {}
+    tables: set[bytes] = set()
+    for k in range(args.repeats):
+        seconds, table = _timed_sweep(args.sweep, root / f"local{k}")  # a fresh LocalPool, as the CLI
+        times.setdefault("local", []).append(seconds)
+        tables.add(table)
+        with RayBackend(num_cpus=2, log_to_driver=False) as backend:
+            backend.start(2)
+            for phase in ("cold", "warm"):
+                seconds, table = _timed_sweep(args.sweep, root / f"ray-{phase}{k}", backend=backend,
+                                              batch_size=default_batch_size(n, 2))
+                times.setdefault(f"ray {phase}", []).append(seconds)
+                tables.add(table)
+    med = {name: statistics.median(v) for name, v in times.items()}
+    print(f"sweep {args.sweep}: {len(cfg.rows())} rows, {n} episodes; median of {args.repeats} run(s); load "
+          f"average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
+    print(f"local (fresh pool, 2 workers) {med['local']:.1f} s; Ray (local instance, 2 CPUs, started "
+          f"beforehand): cold {med['ray cold']:.1f} s, warm {med['ray warm']:.1f} s; local / Ray warm "
+          f"{med['local'] / med['ray warm']:.2f}; sweep.json identical across runs: {len(tables) == 1}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drivers", type=int, default=4)
     ap.add_argument("--events", type=int, default=2)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--sweep", default=None, metavar="FILE", help="also time this sweep: local pool vs Ray")
+    ap.add_argument("--sweep", default=None, metavar="FILE", help="time this sweep instead: local pool vs Ray")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     from sharedenv.study.ray_backend import RayBackend, default_batch_size
-    from sharedenv.study.sweep import load_sweep
 
     print(calibration_line(), file=sys.stderr)
     os.environ.pop("RAY_ADDRESS", None)
     root = Path(tempfile.mkdtemp(prefix="se_bench_"))
+    load_start = os.getloadavg()[0]
+    if args.sweep:
+        _sweep(args, root, load_start)
+        shutil.rmtree(root, ignore_errors=True)
+        return
     n = len(make_jobs(_study(root / "x", 1, args)))
     times: dict[str, list[float]] = {}
     digests: set[bytes] = set()
@@ -135,23 +168,6 @@ def main() -> None:
         list(backend([empty] * 200, 2))
         times.setdefault("task round trip", []).append((time.perf_counter() - t0) / 200)
         backend.close()
-    sweep: dict[str, float] = {}
-    if args.sweep:
-        tables: set[bytes] = set()
-        seconds, table = _timed_sweep(args.sweep, root / "sweep-local")  # a fresh LocalPool, as the CLI
-        sweep["sweep local"] = seconds
-        tables.add(table)
-        cfg = load_sweep(args.sweep)
-        n_sweep = sum(len(make_jobs(cfg.study_config(r, root, 2))) for r in cfg.rows())
-        with RayBackend(num_cpus=2, log_to_driver=False) as backend:
-            backend.start(2)
-            for phase in ("cold", "warm"):
-                seconds, table = _timed_sweep(args.sweep, root / f"sweep-ray-{phase}", backend=backend,
-                                              batch_size=default_batch_size(n_sweep, 2))
-                sweep[f"sweep ray {phase}"] = seconds
-                tables.add(table)
-        sweep["episodes"] = n_sweep
-        sweep["identical"] = len(tables) == 1
     one = run_batch(Batch("evasive", _study(root / "x", 1, args).scenario_config(), "angle",
                           tuple(make_jobs(_study(root / "x", 1, args))[:1])))
     result_bytes = len(pickle.dumps(one))
@@ -169,13 +185,13 @@ def main() -> None:
            "later_pool_first_worker_ready_s": later_first, "later_pool_further_worker_s": later_further,
            "pool_warm_round_trip_s": med["pool warm round trip"],
            "speedup_2_vs_1_workers": med["local-1 warm"] / med["local-2 pool warm"],
-           "local_pool_vs_warm_ray": med["local-2 pool warm"] / med["ray-2 warm"], "sweep": sweep,
+           "local_pool_vs_warm_ray": med["local-2 pool warm"] / med["ray-2 warm"],
            "calibration": calibration_line()}
     if args.json:
         print(json.dumps(out, indent=2))
         return
     print(f"study: evasive, {n} episodes of {args.duration:g} s; median of {args.repeats} run(s); "
-          f"load average {out['load_average'][0]:.1f}")
+          f"load average {load_start:.1f} at the start, {out['load_average'][0]:.1f} at the end")
     print(f"{'backend':<17} {'run_study [s]':>14} {'episodes/s':>11}")
     for name, r in rows.items():
         print(f"{name:<17} {r['seconds']:>14.2f} {r['episodes_per_s']:>11.2f}")
@@ -188,11 +204,6 @@ def main() -> None:
           f"{out['ray_task_round_trip_ms']:.2f} ms; batch size {out['batch_size']} -> "
           f"{out['ray_overhead_per_episode_ms']:.2f} ms per episode; an episode result is "
           f"{out['episode_result_kib']:.0f} KiB; kpis.json identical across runs: {out['kpis_identical']}")
-    if sweep:
-        print(f"sweep {args.sweep} ({sweep['episodes']:.0f} episodes): local {sweep['sweep local']:.1f} s, Ray "
-              f"cold {sweep['sweep ray cold']:.1f} s, Ray warm {sweep['sweep ray warm']:.1f} s -> local / Ray "
-              f"warm {sweep['sweep local'] / sweep['sweep ray warm']:.2f}; sweep.json identical: "
-              f"{bool(sweep['identical'])}")
 
 
 if __name__ == "__main__":
