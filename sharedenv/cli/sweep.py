@@ -62,7 +62,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=positive_int, default=2, metavar="K",
                    help="local worker processes / CPUs of the local Ray instance (default: 2)")
     p.add_argument("--batch-size", type=positive_int, default=None, metavar="N",
-                   help="episodes per Ray task (default: automatic, ≤ 8)")
+                   help="episodes per task (default: automatic, ≤ 4 for the local pool, ≤ 8 for Ray)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output folder (default: runs/sweeps/<file stem>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

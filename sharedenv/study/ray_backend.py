@@ -30,7 +30,7 @@ from typing import Any
 
 from sharedenv.study.digest import code_digest
 from sharedenv.study.jobs import Batch, EpisodeResult, StudyConfigError
-from sharedenv.study.run import Backend, LocalPool, run_batch
+from sharedenv.study.run import Backend, LocalPool, default_batch_size, local_batch_size, run_batch
 
 __all__ = ["RayBackend", "RayAddressError", "default_batch_size", "select_backend"]
 
@@ -59,11 +59,6 @@ def _run_batch_task(task: Callable[[Batch], list[EpisodeResult]],
                     batch: Batch) -> tuple[str, list[EpisodeResult]]:
     """The Ray task: run one batch with ``task``; return the worker's code digest with the results."""
     return code_digest(), task(batch)
-
-
-def default_batch_size(n_jobs: int, cpus: int, per_cpu: int = 4, largest: int = 8) -> int:
-    """Episodes per task: about ``per_cpu`` tasks per CPU (load balance), at most ``largest`` each."""
-    return max(1, min(largest, n_jobs // max(1, per_cpu * cpus)))
 
 
 class RayBackend:
@@ -193,14 +188,14 @@ class RayBackend:
 def select_backend(name: str, address: str | None, workers: int, n_jobs: int,
                    batch_size: int | None = None) -> Iterator[tuple[Backend | None, int]]:
     """``(backend, batch_size)`` for ``run_study``: ``local`` -> a :class:`sharedenv.study.run.LocalPool` (one
-    worker pool for the whole command) and 1;
+    worker pool for the whole command) and :func:`sharedenv.study.run.local_batch_size` unless given;
     ``ray`` -> a started :class:`RayBackend` (local instance with ``workers`` CPUs, or ``address``) and a
     batch size (:func:`default_batch_size` over the cluster's CPUs unless given), closed on exit."""
     if name == "local":
         if address is not None:
             raise ValueError("--address needs --backend ray")
         with LocalPool() as pool:
-            yield pool, batch_size or 1
+            yield pool, batch_size or local_batch_size(n_jobs, workers)
         return
     if name != "ray":
         raise ValueError(f"backend {name!r}; allowed 'local' or 'ray'")

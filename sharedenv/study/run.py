@@ -66,7 +66,7 @@ if TYPE_CHECKING:   # the report (statistics, scipy) is imported where it is use
     from sharedenv.study.report import EpisodeRecord
 
 __all__ = ["StudyResult", "Backend", "LocalPool", "run_episode", "run_batch", "local_backend", "run_study",
-           "kpi_table"]
+           "kpi_table", "default_batch_size", "local_batch_size"]
 
 
 _ENV_CACHE: dict[tuple[str, str, str, str], Any] = {}
@@ -153,6 +153,19 @@ _REPORT_LOCK = threading.Lock()
 Backend = Callable[[Sequence[Batch], int], Iterator[list[EpisodeResult]]]
 """A backend runs :func:`run_batch` on every batch with up to ``workers`` workers and yields each batch's
 results as soon as they are done (in any order)."""
+
+
+def default_batch_size(n_jobs: int, cpus: int, per_cpu: int = 4, largest: int = 8) -> int:
+    """Episodes per task: about ``per_cpu`` tasks per CPU (load balance), at most ``largest`` each."""
+    return max(1, min(largest, n_jobs // max(1, per_cpu * cpus)))
+
+
+def local_batch_size(n_jobs: int, workers: int) -> int:
+    """Episodes per task of the local pool: about 8 tasks per worker, at most 4 episodes each (1 for small
+    studies). A task of a few episodes keeps a worker busy for a few tenths of a second without the main
+    process, whose storing and reporting then delay the feeding of the workers less; small enough that the
+    last tasks leave little imbalance and the progress bar advances every few episodes."""
+    return default_batch_size(n_jobs, workers, per_cpu=8, largest=4)
 
 
 _PRELOAD = ("sharedenv.study.run", "sharedenv.envs.shared_control")
@@ -348,14 +361,15 @@ def kpi_table(kpis: Mapping[str, Any]) -> str:
 
 
 def run_study(config: StudyConfig, progress: bool = True, backend: Backend | None = None,
-              batch_size: int = 1) -> StudyResult:
+              batch_size: int | None = None) -> StudyResult:
     """Run (or resume) a study and write its report; see the module docstring.
 
     Args:
         config: the study.
         progress: show a tqdm progress bar on stderr.
         backend: how batches are executed (default: a :class:`LocalPool` for this call).
-        batch_size: jobs per batch (1 for the local pool; larger amortises a remote backend's overhead).
+        batch_size: jobs per batch (None: :func:`local_batch_size` on a :class:`LocalPool`, else 1; larger
+            amortises a backend's per-task overhead; the results are the same for any size).
     """
     from sharedenv.study.report import EpisodeRecord, write_report
 
@@ -390,8 +404,11 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "study.json", json.dumps({"config": config.as_dict(), "episodes": len(jobs)},
                                                  sort_keys=True, indent=2) + "\n")
-    batches = [Batch(config.use_case, scenario, config.action_mode, tuple(todo[i:i + batch_size]), kpi)
-               for i in range(0, len(todo), max(1, batch_size))]
+    if batch_size is None:
+        batch_size = local_batch_size(len(todo), config.workers) if isinstance(backend, LocalPool) else 1
+    size = max(1, batch_size)
+    batches = [Batch(config.use_case, scenario, config.action_mode, tuple(todo[i:i + size]), kpi)
+               for i in range(0, len(todo), size)]
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), initial=resumed, desc=f"{config.use_case} study", unit="ep",

@@ -420,7 +420,7 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], use_case: str, path: Path) -> 
 
 
 def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: Backend | None = None,
-              batch_size: int = 1, progress: bool = True) -> dict[str, Any]:
+              batch_size: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) every row's study, then write sweep.md / .csv / .json / .png; return the sweep.json
     document (``rows`` in grid order).
 

@@ -26,7 +26,7 @@ from sharedenv.study.jobs import (  # noqa: E402
     StudyConfig,  # noqa: E402
 )
 from sharedenv.study.ray_backend import RayBackend, default_batch_size, select_backend  # noqa: E402
-from sharedenv.study.run import run_batch, run_study  # noqa: E402
+from sharedenv.study.run import local_batch_size, run_batch, run_study  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # one Ray instance (loadgroup)
 
@@ -70,6 +70,7 @@ def test_default_batch_size_amortises_and_balances():
     assert default_batch_size(64, 2) == 8
     assert default_batch_size(10_000, 100) == 8
     assert default_batch_size(80, 2) == 8 and default_batch_size(40, 2) == 5
+    assert local_batch_size(4, 2) == 1 and local_batch_size(48, 2) == 3 and local_batch_size(112, 2) == 4
 
 
 @pytest.mark.parametrize("batch_size", [1, 3])
@@ -157,6 +158,8 @@ def test_select_backend_local_starts_no_ray_and_rejects_unknown_names():
 
     with select_backend("local", None, 2, 10) as (backend, size):
         assert isinstance(backend, LocalPool) and size == 1
+    with select_backend("local", None, 2, 112) as (_, size):
+        assert size == 4
     with pytest.raises(ValueError, match="allowed 'local' or 'ray'"), select_backend("dask", None, 2, 10):
         pass
     with pytest.raises(TypeError, match="task"):

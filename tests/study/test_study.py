@@ -241,6 +241,12 @@ def test_kpis_json_is_byte_identical_across_reruns_and_worker_counts(study, tmp_
     assert (tmp_path / "two" / "events.csv").read_bytes() == (out / "events.csv").read_bytes()
     printed = capsys.readouterr().out
     assert "Safety assessment (Table 4 layout)" in printed and "paper SC" in printed
+    from sharedenv.study.run import LocalPool
+
+    with LocalPool() as pool:   # 2 workers, tasks of 3 episodes and of 1 (the progress advances per task)
+        batched = run_study(small(tmp_path / "batched", workers=2), progress=False, backend=pool, batch_size=3)
+    assert batched.episodes_run == 4
+    assert (tmp_path / "batched" / "kpis.json").read_bytes() == reference
     other_seed = run_study(small(tmp_path / "seed1", seed=1), progress=False)
     assert (tmp_path / "seed1" / "kpis.json").read_bytes() != reference
     assert other_seed.episodes_run == 4
