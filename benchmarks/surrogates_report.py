@@ -71,6 +71,17 @@ def _surrogate_factory(name: str) -> Any:
     return make
 
 
+def _population_factory(population: str) -> Any:
+    """The surrogates of a population, episode seed k driven by surrogate k mod n (as the scripted rows)."""
+    drivers = [SurrogateDriver.load(spec.path) for spec in load_population(population)]
+
+    def make(seed: int) -> SurrogateDriver:
+        driver = drivers[seed % len(drivers)]
+        driver.reset(seed)
+        return driver
+    return make
+
+
 def _cell(env: Any, make: Any, use_case: str, episodes: int) -> dict[str, Any]:
     return summary(drive(env, make, range(FIRST_SEED, FIRST_SEED + episodes), use_case))
 
@@ -114,6 +125,9 @@ def maneuvers(episodes: int) -> dict[str, Any]:
             if use_case == "corrective":
                 rows["scripted D1-D8 (study: overtake cue)"] = _cell(env, _scripted_factory(env, cue=True),
                                                                      use_case, episodes)
+            pop = f"surrogates-{use_case}"
+            members = ", ".join(s.name for s in load_population(pop))
+            rows[f"population {pop} ({members})"] = _cell(env, _population_factory(pop), use_case, episodes)
             for name in names:
                 rows[name] = _cell(env, _surrogate_factory(name), use_case, episodes)
             out[f"{use_case}/{variant}"] = rows

@@ -6,17 +6,35 @@ comes after ≈ 10 s) or the evasion in a short RL run. Pre-training copies them
 ``docs/driver-validation.md``):
 
 1. **Demonstrations** (round 0): every driver of the population drives ``episodes`` episodes of the training
-   env (same scenario, arbitration and action mode); each step stores the surrogate's percept (the raw
-   observation delayed by the surrogate's reaction time and divided by ``OBS_SCALE``, exactly what
+   env (same scenario, arbitration and action mode) and ``situation_episodes`` episodes of each of the
+   ``situations`` (below); each step stores the surrogate's percept (the raw observation delayed by the
+   surrogate's reaction time, except the entries it feels at once, divided by ``OBS_SCALE``: exactly what
    :class:`sharedenv.drivers.surrogate.SurrogateDriver` sees) and the scripted driver's action.
 2. **Behaviour cloning**: the policy's mean action (PPO: the Gaussian mean; SAC: tanh of the actor's mean) is
-   fitted to the demonstrated actions by mean-squared error (Adam, minibatches).
+   fitted to the demonstrated actions by mean-squared error, each action component weighted by 1 / the variance
+   of its labels (:func:`action_weights`; Adam, minibatches).
 3. **DAgger** (Ross, Gordon & Bagnell 2011, AISTATS): for ``dagger_rounds`` rounds the *surrogate* drives while
    the scripted driver rides along on the same observations and labels every step with its own action; the
    labelled states are added to the data set and cloning continues. This teaches the surrogate to recover from
    the states its own errors lead to (plain cloning drifts off the demonstrated states).
 4. **Value pre-fit** (PPO only): the value head is fitted to the discounted returns of the last round's
-   episodes, so that an RL fine-tune starts with a critic that does not undo the cloned policy.
+   episodes in the training env, so that an RL fine-tune starts with a critic that does not undo the cloned
+   policy.
+
+**Situations**: the driver-validation situations (:data:`sharedenv.drivers.validation.SITUATIONS`: clear
+weather, lane keeping without traffic, passing with and without oncoming traffic) are outside the training
+scenario (fog, the truck, timed oncoming cars); a clone that never saw them leaves the road in them, so the
+human-likeness statistics cannot be measured. Driving them in every round (on seeds of their own, not the
+validation's) puts them inside the clone's training distribution.
+
+**Percept.** The scripted driver delays only its visual steering loop; its arm loop (wheel angle, felt torque)
+acts on the current observation. A surrogate that perceived the wheel angle 0.2 s late too could not copy that
+inner loop: its clones weaved across both lanes with a growing ±2-3 m oscillation and left the road after
+passing (the surrogate's :data:`~sharedenv.drivers.wrappers.PROPRIOCEPTIVE` entries are therefore felt at
+once, ``TrainConfig.delay_proprioception = False``).
+
+**Plant.** Every episode runs with the env's default arm impedance, the one a surrogate drives with in a study
+(the demonstrators' own arms differ; the label is the demonstrator's action in the surrogate's plant).
 
 One modelling choice of the demonstrators, the same in every condition: they get no overtake cue
 (``DriverParams.overtake_delay = 0``; the study's scripted drivers wait for the scenario's cue
@@ -24,8 +42,8 @@ One modelling choice of the demonstrators, the same in every condition: they get
 overtake as soon as the lead is worth passing and its gap acceptance allows, a function of what it perceives,
 which a memoryless policy can learn.
 
-Everything is seeded (episode seeds ``SeedSequence([seed, round, driver, episode])``, torch through
-``torch.manual_seed``): two runs with one seed give identical parameters.
+Everything is seeded (episode seeds ``SeedSequence([seed, round, driver, episode])``, a situation's with its
+index appended; torch through ``torch.manual_seed``): two runs with one seed give identical parameters.
 """
 
 from __future__ import annotations
@@ -38,9 +56,9 @@ import numpy as np
 
 from sharedenv.drivers.scripted import DriverParams, ScriptedDriver
 from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, delay_steps
-from sharedenv.validation import check_fields, ranged
+from sharedenv.validation import ConfigError, check_fields, ranged
 
-__all__ = ["ImitationParams", "Demonstrations", "collect", "clone", "fit_value", "pretrain"]
+__all__ = ["ImitationParams", "Demonstrations", "collect", "action_weights", "clone", "fit_value", "pretrain"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +70,12 @@ class ImitationParams:
     drivers: int = ranged(0, 0, 10_000)
     """Use the first n drivers of the population (0: all) [-]."""
     episodes: int = ranged(4, 1, 10_000)
-    """Demonstration episodes per driver and round [-]."""
+    """Demonstration episodes per driver and round in the training scenario [-]."""
+    situations: tuple[str, ...] = ()
+    """Driver-validation situations (:data:`sharedenv.drivers.validation.SITUATIONS`, of the training use case)
+    that every round also drives, so that the clone has seen them (module docstring, "Situations") [-]."""
+    situation_episodes: int = ranged(2, 1, 10_000)
+    """Episodes per driver, round and situation [-]."""
     dagger_rounds: int = ranged(2, 0, 100)
     """DAgger rounds after the demonstrations [-]."""
     epochs: int = ranged(20, 1, 10_000)
@@ -61,6 +84,9 @@ class ImitationParams:
     """Minibatch size [samples]."""
     learning_rate: float = ranged(1e-3, 0.0, 1.0, low_open=True)
     """Adam step size of cloning and of the value pre-fit [-]."""
+    balance: bool = True
+    """Weight each action component's squared error by 1 / the variance of its labels (:func:`action_weights`;
+    False: the plain MSE)."""
     value_epochs: int = ranged(10, 0, 10_000)
     """Passes of the value pre-fit (PPO; 0 = none) [-]."""
     gamma: float = ranged(0.99, 0.0, 1.0)
@@ -72,6 +98,8 @@ class ImitationParams:
         check_fields(self)
         if not isinstance(self.population, str):
             raise TypeError(f"ImitationParams.population = {self.population!r}: expected a name or path")
+        if not isinstance(self.situations, tuple) or not all(isinstance(x, str) and x for x in self.situations):
+            raise ConfigError(f"ImitationParams.situations = {self.situations!r}: expected a list of names")
 
 
 @dataclasses.dataclass
@@ -90,9 +118,17 @@ class Demonstrations:
     def steps(self) -> int:
         return int(sum(len(a) for a in self.actions))
 
+    def extend(self, other: Demonstrations) -> None:
+        """Append the episodes of ``other``."""
+        self.obs.extend(other.obs)
+        self.actions.extend(other.actions)
+        self.returns.extend(other.returns)
+        self.episodes += other.episodes
 
-def _episode_seed(seed: int, round_: int, driver: int, episode: int) -> int:
-    return int(np.random.SeedSequence([seed, round_, driver, episode]).generate_state(1)[0])
+
+def _episode_seed(seed: int, round_: int, driver: int, episode: int, stream: int = 0) -> int:
+    key = [seed, round_, driver, episode] + ([stream] if stream else [])
+    return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
 def _discounted(rewards: Sequence[float], gamma: float) -> np.ndarray:
@@ -105,19 +141,23 @@ def _discounted(rewards: Sequence[float], gamma: float) -> np.ndarray:
 
 
 def collect(env: Any, drivers: Sequence[DriverParams], episodes: int, reaction_time: float, seed: int,
-            round_: int = 0, learner: Any = None, gamma: float = 0.99) -> Demonstrations:
+            round_: int = 0, learner: Any = None, gamma: float = 0.99, stream: int = 0,
+            undelayed: tuple[int, ...] = ()) -> Demonstrations:
     """One round of labelled episodes on ``env`` (a raw sharedenv env, not wrapped).
 
-    ``learner`` None: the scripted drivers drive (demonstrations). Otherwise ``learner.predict(percept)``
-    drives and the scripted driver, fed the same observations, labels each step (DAgger).
+    ``learner`` None: the scripted drivers drive (demonstrations). Otherwise ``learner.predict(percept)`` drives and the scripted driver, fed the same observations,
+    labels each step (DAgger). The env keeps its default arm impedance (the one a surrogate drives in a study),
+    whatever the demonstrator's own arm. ``stream`` > 0 gives another env (a validation situation) episode
+    seeds of its own. ``undelayed``: percept entries not delayed by the reaction time
+    (:class:`~sharedenv.drivers.wrappers.ObservationDelay`).
     """
     base = env.unwrapped
-    line = ObservationDelay(delay_steps(reaction_time, base.plant_config.rates.control_dt))
+    line = ObservationDelay(delay_steps(reaction_time, base.plant_config.rates.control_dt), undelayed)
     data = Demonstrations()
     for di, params in enumerate(drivers):
         for ep in range(episodes):
-            s = _episode_seed(seed, round_, di, ep)
-            obs, _ = env.reset(seed=s, options={"driver_arm": params.arm})
+            s = _episode_seed(seed, round_, di, ep, stream)
+            obs, _ = env.reset(seed=s)
             expert = ScriptedDriver(dataclasses.replace(params, overtake_delay=0.0), action_mode=base.action_mode,
                                     dt=base.plant_config.rates.control_dt, driver_input=base.driver_input,
                                     overtake=base.episode_spec.truck_enabled)
@@ -176,18 +216,29 @@ def _minimise(opt: Any, loss_of: Any, n: int, epochs: int, batch_size: int, gene
     return loss_sum
 
 
+def action_weights(actions: np.ndarray, balance: bool = True) -> np.ndarray:
+    """Per-component weights of the cloning MSE: 1 / the variance of that component's labels (``balance``),
+    so that each action component (steering, pedal) counts in units of its own spread, whatever the action
+    scaling (DriverInputParams); else ones."""
+    if not balance:
+        return np.ones(actions.shape[1], np.float32)
+    return (1.0 / np.maximum(actions.var(axis=0), 1e-8)).astype(np.float32)
+
+
 def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
-    """Fit the policy's mean action to the labels (MSE); returns the last epoch's mean loss."""
+    """Fit the policy's mean action to the labels (MSE weighted per component, :func:`action_weights`);
+    returns the last epoch's mean loss."""
     import torch
 
     obs_np, act_np = data.arrays()
     obs, act = torch.as_tensor(obs_np), torch.as_tensor(act_np)
+    weight = torch.as_tensor(action_weights(act_np, params.balance))
     modules = [policy.mlp_extractor, policy.action_net] if hasattr(policy, "mlp_extractor") else [
         policy.actor.latent_pi, policy.actor.mu]
     weights = [p for m in modules for p in m.parameters()]
     opt = torch.optim.Adam(weights, lr=params.learning_rate, weight_decay=params.weight_decay)
-    return _minimise(opt, lambda idx: torch.mean((_mean_action(policy, obs[idx]) - act[idx]) ** 2), len(obs),
-                     params.epochs, params.batch_size, generator)
+    return _minimise(opt, lambda idx: torch.mean(weight * (_mean_action(policy, obs[idx]) - act[idx]) ** 2),
+                     len(obs), params.epochs, params.batch_size, generator)
 
 
 def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
@@ -214,28 +265,38 @@ class _Percept:
 
 
 def pretrain(policy: Any, env: Any, drivers: Sequence[DriverParams], params: ImitationParams,
-             reaction_time: float, seed: int) -> dict[str, Any]:
+             reaction_time: float, seed: int, situation_envs: Sequence[Any] = (),
+             undelayed: tuple[int, ...] = ()) -> dict[str, Any]:
     """Demonstrations, cloning, DAgger rounds and the value pre-fit (module docstring) on ``policy`` in place.
 
-    Returns a summary per round (episodes, samples, cloning loss, the learner's mean return) for the metadata.
+    ``situation_envs``: raw envs of further situations (``params.situations``) where every round also drives
+    ``params.situation_episodes`` episodes per driver. Returns a summary per round (episodes, samples, cloning
+    loss, the learner's mean return in the training env) for the metadata.
     """
     import torch
 
     generator = torch.Generator().manual_seed(seed)
+
+    def one_round(r: int, learner: Any) -> tuple[Demonstrations, Demonstrations]:
+        """(the training env's episodes, all episodes of the round)."""
+        kw = {"learner": learner, "gamma": params.gamma, "undelayed": undelayed}
+        main = collect(env, drivers, params.episodes, reaction_time, seed, r, **kw)
+        out = Demonstrations()
+        out.extend(main)
+        for k, extra in enumerate(situation_envs, start=1):
+            out.extend(collect(extra, drivers, params.situation_episodes, reaction_time, seed, r, stream=k, **kw))
+        return main, out
+
     policy.set_training_mode(True)
-    data = collect(env, drivers, params.episodes, reaction_time, seed, 0, gamma=params.gamma)
+    last, data = one_round(0, None)
     rounds = [{"round": 0, "episodes": data.episodes, "samples": data.steps,
                "loss": clone(policy, data, params, generator)}]
-    last = data
     for r in range(1, params.dagger_rounds + 1):
         policy.set_training_mode(False)
-        last = collect(env, drivers, params.episodes, reaction_time, seed, r, learner=_Percept(policy),
-                       gamma=params.gamma)
+        last, new = one_round(r, _Percept(policy))
         policy.set_training_mode(True)
-        for name in ("obs", "actions", "returns"):
-            getattr(data, name).extend(getattr(last, name))
-        data.episodes += last.episodes
-        rounds.append({"round": r, "episodes": last.episodes, "samples": data.steps,
+        data.extend(new)
+        rounds.append({"round": r, "episodes": new.episodes, "samples": data.steps,
                        "learner_mean_discounted_return": float(np.mean([x[0] for x in last.returns])),
                        "loss": clone(policy, data, params, generator)})
     value_loss = None

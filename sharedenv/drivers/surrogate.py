@@ -118,6 +118,10 @@ def _check_metadata(path: str | Path, meta: dict[str, Any], need_policy: bool) -
     dt = meta.get("control_dt", CONTROL_DT)
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.001 <= dt <= 1.0:
         raise bad("control_dt", "a number in [0.001, 1] s")
+    undelayed = meta.get("undelayed", [])
+    if (not isinstance(undelayed, list) or len(undelayed) > OBS_SIZE or any(
+            isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < OBS_SIZE for i in undelayed)):
+        raise bad("undelayed", f"a list of observation indices in [0, {OBS_SIZE - 1}]")
     scale = meta.get("obs_scale")
     if (not isinstance(scale, list) or len(scale) != OBS_SIZE or any(
             isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x <= 0 for x in scale)):
@@ -242,8 +246,8 @@ class SurrogateDriver(BaseDriver):
         self.name = name
         self.reaction_time = float(metadata.get("reaction_time", 0.0) if reaction_time is None else reaction_time)
         self._scale = np.asarray(metadata["obs_scale"], dtype=np.float32)
-        self._delay = ObservationDelay(delay_steps(self.reaction_time, float(metadata.get("control_dt",
-                                                                                          CONTROL_DT))))
+        self._delay = ObservationDelay(delay_steps(self.reaction_time, float(metadata.get("control_dt", CONTROL_DT))),
+                                       tuple(int(i) for i in metadata.get("undelayed", [])))
         self._fresh = True
 
     @classmethod

@@ -43,7 +43,8 @@ from sharedenv.config import (
     load_toml,
 )
 from sharedenv.drivers.imitation import ImitationParams, pretrain
-from sharedenv.drivers.wrappers import OBS_SCALE, ReactionDelay, ScaledObservation
+from sharedenv.drivers.scripted import DriverParams
+from sharedenv.drivers.wrappers import OBS_SCALE, PROPRIOCEPTIVE, ReactionDelay, ScaledObservation
 from sharedenv.envs.shared_control import RewardConfig
 from sharedenv.validation import check_fields, one_of, positive, ranged
 from sharedenv.world.scenario import ScenarioConfig, load_scenario
@@ -151,6 +152,9 @@ class TrainConfig:
     longitudinal pedal (a 2-D action)."""
     reaction_time: float = ranged(0.2, 0.0, 3.0)
     """Perception delay of the observation [s] (rounded to 50 ms steps)."""
+    delay_proprioception: bool = False
+    """Delay the wheel angle, wheel rate and felt torque by the reaction time too (True), or feel them at once
+    (False: :data:`sharedenv.drivers.wrappers.PROPRIOCEPTIVE`, the scripted drivers' arm loop does the same)."""
     timesteps: int = ranged(100_000, 0, 100_000_000)
     """Total env steps of RL training (summed over the parallel envs; after the imitation pre-training when
     ``imitation.population`` is set, 0 = imitation only) [steps]."""
@@ -181,6 +185,11 @@ class TrainConfig:
             raise ConfigError(f"TrainConfig.arbitration = {self.arbitration!r}: expected a variant name")
         self.reward_config()      # validate the reward and the scenario early (ConfigError naming the key)
         self.scenario_config()
+        self.situation_scenarios()
+
+    def undelayed(self) -> tuple[int, ...]:
+        """Observation entries the surrogate perceives without its reaction delay."""
+        return () if self.delay_proprioception else PROPRIOCEPTIVE
 
     def reward_config(self) -> RewardConfig:
         """The validated driver reward of this run."""
@@ -189,6 +198,26 @@ class TrainConfig:
     def scenario_config(self) -> ScenarioConfig:
         """The validated scenario of this run."""
         return load_scenario(self.scenario or self.use_case, overrides=self.scenario_overrides or None)
+
+    def demonstrators(self) -> list[DriverParams]:
+        """The scripted drivers to imitate: ``imitation.population``, its first ``imitation.drivers`` (0: all)."""
+        from sharedenv.drivers.population import scripted_population
+
+        drivers = scripted_population(self.imitation.population)
+        return drivers[:self.imitation.drivers] if self.imitation.drivers else drivers
+
+    def situation_scenarios(self) -> list[ScenarioConfig]:
+        """The scenarios of ``imitation.situations`` (driver-validation situations of this use case)."""
+        from sharedenv.drivers.validation import SITUATIONS
+
+        own = [k for k, (uc, _) in SITUATIONS.items() if uc == self.use_case]
+        out = []
+        for name in self.imitation.situations:
+            if name not in own:
+                raise ConfigError(f"TrainConfig.imitation.situations: {name!r}; allowed for the {self.use_case} "
+                                  f"use case: {own}")
+            out.append(load_scenario(self.use_case, overrides=SITUATIONS[name][1]))
+        return out
 
 
 @dataclasses.dataclass
@@ -242,7 +271,8 @@ def make_raw_env(config: TrainConfig, scenario: ScenarioConfig | None = None) ->
 
 def make_env(config: TrainConfig, scenario: ScenarioConfig | None = None) -> gym.Env[np.ndarray, np.ndarray]:
     """The surrogate's training env: the sharedenv env, the reaction delay, then the fixed scaling."""
-    return ScaledObservation(ReactionDelay(make_raw_env(config, scenario), config.reaction_time))
+    return ScaledObservation(ReactionDelay(make_raw_env(config, scenario), config.reaction_time,
+                                           undelayed=config.undelayed()))
 
 
 def _env_factory(config: TrainConfig, scenario: ScenarioConfig) -> Callable[[], gym.Env[np.ndarray, np.ndarray]]:
@@ -260,7 +290,7 @@ def _native_vec_env(config: TrainConfig, scenario: ScenarioConfig) -> Any:
     venv = make_vec(ENV_IDS[config.use_case], config.n_envs, autoreset_mode="SameStep",
                     arbitration=config.arbitration, action_mode=config.action_mode, scenario=scenario,
                     reward=config.reward_config())
-    delays = [ObservationDelay(delay_steps(config.reaction_time)) for _ in range(config.n_envs)]
+    delays = [ObservationDelay(delay_steps(config.reaction_time), config.undelayed()) for _ in range(config.n_envs)]
     scaled = ScaledObservation(venv.base_envs[0])
 
     def see(i: int, obs: np.ndarray, reset: bool) -> np.ndarray:
@@ -448,16 +478,13 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
 
 def _pretrain(model: Any, config: TrainConfig, scenario: ScenarioConfig) -> dict[str, Any]:
     """Imitation pre-training of ``model.policy`` on the raw training env (:func:`pretrain`)."""
-    from sharedenv.drivers.population import scripted_population
-
-    params = config.imitation
-    drivers = scripted_population(params.population)
-    drivers = drivers[:params.drivers] if params.drivers else drivers
-    env = make_raw_env(config, scenario)
+    envs = [make_raw_env(config, scenario)] + [make_raw_env(config, s) for s in config.situation_scenarios()]
     try:
-        return pretrain(model.policy, env, drivers, params, config.reaction_time, config.seed)
+        return pretrain(model.policy, envs[0], config.demonstrators(), config.imitation, config.reaction_time,
+                        config.seed, situation_envs=envs[1:], undelayed=config.undelayed())
     finally:
-        env.close()
+        for env in envs:
+            env.close()
 
 
 def policy_spec(config: TrainConfig) -> dict[str, Any]:
@@ -477,7 +504,8 @@ def metadata(result: TrainResult, command: str | None = None) -> dict[str, Any]:
         "imitation_config": dataclasses.asdict(cfg.imitation) if cfg.imitation.population else None,
         "use_case": cfg.use_case, "scenario": cfg.scenario or cfg.use_case,
         "scenario_overrides": cfg.scenario_overrides, "reward": cfg.reward, "arbitration": cfg.arbitration,
-        "action_mode": cfg.action_mode, "reaction_time": cfg.reaction_time, "control_dt": 0.05,
+        "action_mode": cfg.action_mode, "reaction_time": cfg.reaction_time,
+        "undelayed": [int(i) for i in cfg.undelayed()], "control_dt": 0.05,
         "obs_scale": [float(x) for x in OBS_SCALE], "seed": cfg.seed, "timesteps": cfg.timesteps,
         "n_envs": cfg.n_envs, "train_seconds": round(result.seconds, 1),
         "train_cpu_seconds": round(result.cpu_seconds, 1), "command": command,

@@ -22,9 +22,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sharedenv.observation import N_VEHICLE_SLOTS, OBS_SIZE
+from sharedenv.observation import N_VEHICLE_SLOTS, OBS_SIZE, STEERING_ANGLE, STEERING_RATE, TORQUE_FELT
 
-__all__ = ["OBS_SCALE", "CONTROL_DT", "delay_steps", "ObservationDelay", "ReactionDelay", "ScaledObservation"]
+__all__ = ["OBS_SCALE", "CONTROL_DT", "PROPRIOCEPTIVE", "delay_steps", "ObservationDelay", "ReactionDelay",
+           "ScaledObservation"]
 
 CONTROL_DT = 0.05
 """The env's control period (RateParams.control_dt) [s]."""
@@ -34,6 +35,13 @@ _EGO_SCALE = [1.75, 0.1, 0.3, 30.0, 1.0, 2.0, 5.0, 0.005, 0.005, 300.0]
 [N·m], curvature near/far [1/m], visibility [m]: typical magnitudes in the two scenarios."""
 _SLOT_SCALE = [1.0, 100.0, 3.5, 30.0, 2.0, 10.0]
 """present [-], ds [m], l [m], dv [m/s], vl [m/s], length [m]."""
+
+PROPRIOCEPTIVE: tuple[int, ...] = (STEERING_ANGLE, STEERING_RATE, TORQUE_FELT)
+"""Observation entries the driver feels through the hands on the wheel (wheel angle and rate, the automation's
+torque) rather than sees. A surrogate that does not delay them (``undelayed``) perceives them at once, as the
+scripted driver's arm loop does (:class:`sharedenv.drivers.scripted.ScriptedDriver` delays only its visual
+steering loop): the stretch reflexes of the arm respond within ≈ 30-50 ms (Abbink, Mulder & Boer 2012), below
+one 50 ms control step, while the visual reaction time is 0.1-0.2 s."""
 
 OBS_SCALE = np.array(_EGO_SCALE + _SLOT_SCALE * N_VEHICLE_SLOTS, dtype=np.float32)
 """Divisors of the 28 observation entries (sharedenv.observation layout) seen by surrogate policies."""
@@ -51,12 +59,14 @@ class ObservationDelay:
     """A fixed delay line: ``push(obs)`` returns the observation pushed ``steps`` calls earlier.
 
     ``reset(obs)`` fills the line with ``obs`` (so the first ``steps`` outputs repeat the first observation).
+    The entries listed in ``undelayed`` (e.g. :data:`PROPRIOCEPTIVE`) are returned as pushed, without delay.
     """
 
-    def __init__(self, steps: int) -> None:
+    def __init__(self, steps: int, undelayed: tuple[int, ...] = ()) -> None:
         if steps < 0:
             raise ValueError(f"steps = {steps}: expected >= 0")
         self.steps = int(steps)
+        self.undelayed = np.asarray(undelayed, dtype=np.intp)
         self._buf: np.ndarray | None = None
         self._head = 0
 
@@ -76,21 +86,25 @@ class ObservationDelay:
         buf = self._buf
         buf[self._head] = obs
         self._head = (self._head + 1) % buf.shape[0]
-        return buf[self._head].copy()      # the oldest entry = ``steps`` pushes before the newest
+        out = buf[self._head].copy()       # the oldest entry = ``steps`` pushes before the newest
+        if self.undelayed.size:
+            out[self.undelayed] = np.asarray(obs)[self.undelayed]
+        return out
 
 
 class ReactionDelay(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
-    """Delay the observation by the driver's reaction time (``round(reaction_time / dt)`` steps, exactly).
+    """Delay the observation by the driver's reaction time (``round(reaction_time / dt)`` steps, exactly;
+    the entries in ``undelayed`` not at all).
 
     Like :class:`gymnasium.ObservationWrapper` but stateful: ``reset`` primes the delay line with the first
     observation. Rewards, terminations and infos are not delayed (they are the env's, not the driver's percept).
     """
 
     def __init__(self, env: gym.Env[np.ndarray, np.ndarray], reaction_time: float,
-                 dt: float = CONTROL_DT) -> None:
+                 dt: float = CONTROL_DT, undelayed: tuple[int, ...] = ()) -> None:
         super().__init__(env)
         self.reaction_time = float(reaction_time)
-        self.delay = ObservationDelay(delay_steps(reaction_time, dt))
+        self.delay = ObservationDelay(delay_steps(reaction_time, dt), undelayed)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:

@@ -17,7 +17,13 @@ from sharedenv.config import ConfigError  # noqa: E402
 from sharedenv.drivers.base import Driver  # noqa: E402
 from sharedenv.drivers.surrogate import SurrogateDriver, read_metadata, surrogate_dir, surrogate_names  # noqa: E402
 from sharedenv.drivers.train import ALGOS, USE_CASES, evaluate, load_config, train  # noqa: E402
-from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, ReactionDelay, delay_steps  # noqa: E402
+from sharedenv.drivers.wrappers import (  # noqa: E402
+    OBS_SCALE,
+    PROPRIOCEPTIVE,
+    ObservationDelay,
+    ReactionDelay,
+    delay_steps,
+)
 from sharedenv.observation import OBS_SIZE  # noqa: E402
 
 
@@ -93,6 +99,39 @@ def test_surrogate_driver_delays_like_the_wrapper() -> None:
     assert buf.push(np.ones(3))[0] == 1.0
 
 
+def test_proprioceptive_entries_are_felt_at_once_by_the_wrapper_and_the_driver() -> None:
+    """With ``undelayed`` the wheel angle, wheel rate and felt torque are the current ones, every other entry
+    is the one of 3 steps (0.15 s) ago; the driver's percept equals the training wrapper's."""
+
+    class Seen:
+        def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+            self.obs = obs.copy()
+            return np.zeros(1, np.float32), None
+
+    env = ReactionDelay(CounterEnv(), 0.15, undelayed=PROPRIOCEPTIVE)
+    model = Seen()
+    driver = SurrogateDriver(model, {"action_mode": "angle", "reaction_time": 0.15, "obs_scale": [1.0] * OBS_SIZE,
+                                     "undelayed": list(PROPRIOCEPTIVE)})
+    obs, _ = env.reset(seed=0)
+    driver.reset(0)
+    raw = np.zeros(OBS_SIZE, np.float32)
+    rest = [i for i in range(OBS_SIZE) if i not in PROPRIOCEPTIVE]
+    for k in range(1, 12):
+        driver.predict(raw)
+        np.testing.assert_array_equal(model.obs, obs)
+        obs = env.step(np.zeros(1, np.float32))[0]
+        raw = np.full(OBS_SIZE, k, np.float32)
+        assert np.all(obs[list(PROPRIOCEPTIVE)] == k) and np.all(obs[rest] == max(0, k - 3)), (k, obs)
+
+
+def test_cloning_weights_each_action_component_by_its_spread() -> None:
+    from sharedenv.drivers.imitation import action_weights
+
+    labels = np.array([[0.0, 1.0], [0.2, -1.0], [0.4, 1.0], [0.6, -1.0]], np.float32)
+    np.testing.assert_allclose(action_weights(labels), [1.0 / 0.05, 1.0], rtol=1e-5)
+    np.testing.assert_array_equal(action_weights(labels, balance=False), [1.0, 1.0])
+
+
 # ------------------------------------------------------------------------------------------------ configs
 @pytest.mark.parametrize("use_case", USE_CASES)
 @pytest.mark.parametrize("algo", ALGOS)
@@ -117,6 +156,14 @@ def test_shipped_configs_load(use_case: str, algo: str) -> None:
 def test_bad_config_gives_clear_error(overrides: dict[str, Any], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         load_config(use_case="corrective", algo="ppo", overrides=overrides)
+
+
+def test_imitation_situations_must_be_validation_situations_of_the_use_case() -> None:
+    assert len(load_config(use_case="corrective").situation_scenarios()) == 3
+    with pytest.raises(ConfigError, match=r"imitation\.situations: 'surprise'; allowed for the corrective"):
+        load_config(use_case="corrective", overrides={"imitation": {"situations": ["surprise"]}})
+    with pytest.raises(ConfigError, match=r"situations"):
+        load_config(use_case="corrective", overrides={"imitation": {"situations": "passing"}})
 
 
 def test_bad_config_file_and_cli_exit_code(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -159,7 +206,7 @@ def test_training_twice_with_one_seed_gives_identical_parameters(algo: str) -> N
 def _tiny_imitation(seed: int, n_envs: int = 1) -> Any:
     return _tiny("ppo", seed=seed, n_envs=n_envs, action_mode="angle+pedal",
                  imitation={"population": "default", "drivers": 2, "episodes": 1, "dagger_rounds": 1, "epochs": 2,
-                            "value_epochs": 1})
+                            "value_epochs": 1, "situations": ["lane_keeping"]})
 
 
 def test_imitation_then_ppo_twice_with_one_seed_gives_identical_parameters() -> None:
@@ -169,6 +216,7 @@ def test_imitation_then_ppo_twice_with_one_seed_gives_identical_parameters() -> 
         np.testing.assert_array_equal(pa[key], pb[key], err_msg=key)
     assert a.imitation == b.imitation and a.imitation is not None
     assert [r["round"] for r in a.imitation["rounds"]] == [0, 1] and a.imitation["drivers"] == ["D1", "D2"]
+    assert [r["episodes"] for r in a.imitation["rounds"]] == [4, 4]   # 2 drivers × (1 training + 1 situation)
 
 
 @pytest.mark.slow

@@ -101,6 +101,8 @@ def test_a_pickled_payload_in_the_weights_is_refused_and_never_runs(tmp_path: Pa
     ({"action_mode": "wheel"}, r"action_mode = 'wheel'"),
     ({"reaction_time": -1}, r"reaction_time = -1"),
     ({"obs_scale": [1.0] * 3}, r"obs_scale"),
+    ({"undelayed": [4, 28]}, r"undelayed = \[4, 28\]"),
+    ({"undelayed": "4"}, r"undelayed"),
     ({"policy": {"class": "ActorCriticPolicy", "net_arch": [10**6]}}, r"net_arch"),
     ({"policy": {"class": "os.system", "net_arch": [8]}}, r"class 'ActorCriticPolicy'"),
 ])

@@ -125,10 +125,10 @@ def test_a_surrogate_population_drives_the_arbitration_env():
     from sharedenv.drivers.arbitration import make_arbitration_env
     from sharedenv.drivers.population import load_population
 
-    (spec,) = load_population("surrogates-evasive")
-    env = make_arbitration_env("evasive", "surrogates-evasive", action_mode=spec.action_mode, scenario=SHORT)
+    specs = load_population("surrogates-evasive")
+    env = make_arbitration_env("evasive", "surrogates-evasive", action_mode=specs[0].action_mode, scenario=SHORT)
     _, info = env.reset(seed=0)
-    assert info["driver"] == spec.name
+    assert info["driver"] in {spec.name for spec in specs}
     steps = _rollout(env, 0, np.zeros((100, 2)))
     assert len(steps) == 60 and "kpis" in steps[-1][2]
     assert env.env.episode_log.meta["driver_kind"] == "surrogate"
