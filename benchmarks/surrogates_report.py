@@ -5,7 +5,8 @@ Three parts, each on fixed seeds, deterministic policies, the shipped scenarios,
 1. **Manoeuvres** (:mod:`sharedenv.drivers.maneuvers`): per driver, episodes with an overtake attempt, a
    completed overtake, an abort, a crash, a road departure (corrective), evasions (evasive), as k/n with Wilson
    95 % intervals, beside the scripted population (the demonstrators, with and without the scenario's overtake
-   cue) and, for the corrective use case, in the clear-oncoming-lane variant (``oncoming.count = 0``).
+   cue) and, for the corrective use case, in the clear-oncoming-lane variant (``oncoming.count = 0``); the
+   population row drives episode k with surrogate k mod n, as the scripted rows drive driver k mod 8.
 2. **Human-likeness**: ``sharedenv validate-drivers`` statistics (:mod:`sharedenv.drivers.validation`) of the
    surrogate populations beside the scripted population's (docs/driver-validation.json).
 3. **Co-adaptation**: the surrogate trained under manual driving and the one trained with fuzzy arbitration in

@@ -145,11 +145,11 @@ def collect(env: Any, drivers: Sequence[DriverParams], episodes: int, reaction_t
             undelayed: tuple[int, ...] = ()) -> Demonstrations:
     """One round of labelled episodes on ``env`` (a raw sharedenv env, not wrapped).
 
-    ``learner`` None: the scripted drivers drive (demonstrations). Otherwise ``learner.predict(percept)`` drives and the scripted driver, fed the same observations,
-    labels each step (DAgger). The env keeps its default arm impedance (the one a surrogate drives in a study),
-    whatever the demonstrator's own arm. ``stream`` > 0 gives another env (a validation situation) episode
-    seeds of its own. ``undelayed``: percept entries not delayed by the reaction time
-    (:class:`~sharedenv.drivers.wrappers.ObservationDelay`).
+    ``learner`` None: the scripted drivers drive (demonstrations). Otherwise ``learner.predict(percept)``
+    drives and the scripted driver, fed the same observations, labels each step (DAgger). The env keeps its
+    default arm impedance (the one a surrogate drives in a study), whatever the demonstrator's own arm.
+    ``stream`` > 0 gives another env (a validation situation) episode seeds of its own. ``undelayed``: percept
+    entries not delayed by the reaction time (:class:`~sharedenv.drivers.wrappers.ObservationDelay`).
     """
     base = env.unwrapped
     line = ObservationDelay(delay_steps(reaction_time, base.plant_config.rates.control_dt), undelayed)

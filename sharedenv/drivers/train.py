@@ -3,7 +3,8 @@
 The surrogate is the env's agent, i.e. the *driver*. Its reward is the env's documented driver reward
 (:class:`sharedenv.envs.shared_control.RewardConfig`: progress, lane keeping, effort, off-road, overtake bonus, crash
 penalty); it perceives the observation late by its reaction time (:class:`~sharedenv.drivers.wrappers.
-ReactionDelay`) and through fixed scales (:class:`~sharedenv.drivers.wrappers.ScaledObservation`). The natural
+ReactionDelay`; the wheel angle, wheel rate and felt torque at once unless ``delay_proprioception``) and through
+fixed scales (:class:`~sharedenv.drivers.wrappers.ScaledObservation`). The natural
 training condition is ``arbitration = "manual"`` (λ = 0: the surrogate must steer by itself); any other
 arbitration variant trains a driver used to that automation.
 
