@@ -1,4 +1,5 @@
-"""``sharedenv train-arbitration``: train a learned arbitration (the automation's tactical level) with PPO.
+"""``sharedenv train-arbitration``: train a learned arbitration (the automation's tactical level): behaviour
+cloning + DAgger of the paper's arbitration, then PPO fine-tuning (``sharedenv.drivers.train_arbitration``).
 """
 
 from __future__ import annotations
@@ -11,37 +12,66 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from sharedenv.cli.main import int_at_least
+from sharedenv.cli.main import float_in, int_at_least
 from sharedenv.config import USE_CASES, ConfigError, load_toml
 from sharedenv.drivers.arbitration import TRAIN_POPULATION
 from sharedenv.envs.arbitration_env import ArbitrationReward
 
 __all__ = ["add_parser"]
 
+_PPO_FLAGS = (("--learning-rate", "learning_rate"), ("--n-steps", "n_steps"), ("--n-epochs", "n_epochs"),
+              ("--clip-range", "clip_range"), ("--log-std-init", "log_std_init"))
+_TEACHER_FLAGS = (("--dagger-rounds", "dagger_rounds"), ("--teacher-episodes", "episodes"),
+                  ("--bc-epochs", "epochs"), ("--value-epochs", "value_epochs"))
+
 
 def add_parser(subparsers: Any) -> None:
-    """Register ``sharedenv train-arbitration``."""
+    """Register ``sharedenv train-arbitration`` (its defaults are those of ``ArbitrationTrainConfig``)."""
     p = subparsers.add_parser(
-        "train-arbitration", help="train a learned arbitration (PPO) on sharedenv/<UseCase>Arbitration-v0",
+        "train-arbitration", help="train a learned arbitration (teacher-guided PPO) on "
+                                  "sharedenv/<UseCase>Arbitration-v0",
         description="Train a stable-baselines3 PPO policy as the automation's tactical level (λ every 50 ms; "
-                    "evasive: also the upper lateral bound) against a scripted driver population, within the "
-                    "hand-written variants' hard limits. Saves OUT.pt (the actor's state_dict) and OUT.json (its "
-                    "description, the command, training time and evaluation); use it as the study condition "
+                    "evasive: also the upper lateral bound) against a driver population, within the hand-written "
+                    "variants' hard limits. With --init teacher (default) the actor is first cloned from the "
+                    "paper's arbitration (fuzzy / rules eq. 20-21) on the states the population drivers visit, "
+                    "DAgger-style, then fine-tuned by PPO. Saves OUT.pt (the actor's state_dict) and OUT.json "
+                    "(its description, the command, CPU time and evaluation); use it as the study condition "
                     "learned:OUT.")
     p.add_argument("use_case", choices=USE_CASES)
-    p.add_argument("--population", default=TRAIN_POPULATION,
-                   help=f"driver population, name or TOML path (default: {TRAIN_POPULATION})")
-    p.add_argument("--timesteps", type=int_at_least(1), default=100_000, help="env steps (default 100000)")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of torch, numpy and the env (default 0)")
-    p.add_argument("--eval-episodes", type=int_at_least(1), default=16,
-                   help="episodes of the final evaluation (default 16)")
-    p.add_argument("--learning-rate", type=float, default=None, help="PPO Adam step size (default 3e-4)")
-    p.add_argument("--n-steps", type=int_at_least(2), default=None, help="PPO rollout length (default 2048)")
-    p.add_argument("--n-epochs", type=int_at_least(1), default=None, help="PPO passes per rollout (default 5)")
+    p.add_argument("--population", default=TRAIN_POPULATION, help="driver population, name or TOML path")
+    p.add_argument("--init", choices=("teacher", "none"), default="teacher",
+                   help="actor initialisation: behaviour cloning + DAgger of the paper's arbitration, or none "
+                        "(PPO from random weights)")
+    p.add_argument("--dagger-rounds", type=int_at_least(0, 100), default=3,
+                   help="DAgger rounds after the teacher's round (--init teacher)")
+    p.add_argument("--teacher-episodes", type=int_at_least(1, 10_000), default=16,
+                   help="episodes per initialisation round (--init teacher)")
+    p.add_argument("--bc-epochs", type=int_at_least(1, 10_000), default=30,
+                   help="cloning passes over the data after each round (--init teacher)")
+    p.add_argument("--value-epochs", type=int_at_least(0, 10_000), default=20,
+                   help="passes of the value pre-fit (--init teacher; 0: none)")
+    p.add_argument("--timesteps", type=int_at_least(0), default=100_000,
+                   help="PPO env steps after the initialisation (0: ship the clone)")
+    p.add_argument("--seed", type=int_at_least(0, 2**31 - 1), default=0, help="seed of torch, numpy and the env")
+    p.add_argument("--eval-episodes", type=int_at_least(1, 10_000), default=16,
+                   help="episodes of the final evaluation")
+    p.add_argument("--learning-rate", type=float_in(1e-8, 1.0), default=1e-4, help="PPO Adam step size")
+    p.add_argument("--n-steps", type=int_at_least(2, 1_000_000), default=2048, help="PPO rollout length")
+    p.add_argument("--n-epochs", type=int_at_least(1, 1000), default=5, help="PPO passes per rollout")
+    p.add_argument("--clip-range", type=float_in(1e-6, 1.0), default=0.1, help="PPO ratio clip")
+    p.add_argument("--log-std-init", type=float_in(-10.0, 2.0), default=-2.0,
+                   help="initial log standard deviation of PPO's Gaussian (normalised action; use about -0.5 "
+                        "with --init none)")
+    p.add_argument("--reward-scale", type=float_in(1e-6, 1.0), default=0.1,
+                   help="factor on the rewards PPO and the value pre-fit see (evaluations are unscaled)")
     p.add_argument("--reward", type=Path, default=None,
                    help="TOML of ArbitrationReward weights (default: the documented defaults)")
     p.add_argument("--out", type=Path, default=None, help="output stem (default <use_case>-ppo)")
     p.set_defaults(func=_run)
+
+
+def _dest(flag: str) -> str:
+    return flag[2:].replace("-", "_")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -49,12 +79,14 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         reward = {} if args.reward is None else dict(vars(load_toml(ArbitrationReward, args.reward)))
-        ppo = {k: v for k, v in (("learning_rate", args.learning_rate), ("n_steps", args.n_steps),
-                                 ("n_epochs", args.n_epochs)) if v is not None}
         config = ArbitrationTrainConfig(use_case=args.use_case, population=str(args.population),
-                                        timesteps=args.timesteps, seed=args.seed,
-                                        eval_episodes=args.eval_episodes, reward=reward)
-        config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, **ppo))
+                                        timesteps=args.timesteps, seed=args.seed, init=args.init,
+                                        eval_episodes=args.eval_episodes, reward=reward,
+                                        reward_scale=args.reward_scale)
+        config = dataclasses.replace(
+            config, ppo=dataclasses.replace(config.ppo, **{f: getattr(args, _dest(a)) for a, f in _PPO_FLAGS}),
+            imitation=dataclasses.replace(config.imitation, **{f: getattr(args, _dest(a))
+                                                                for a, f in _TEACHER_FLAGS}))
         from sharedenv.drivers.arbitration import PopulationDrivers
 
         PopulationDrivers(config.population)
@@ -63,18 +95,20 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     out = args.out if args.out is not None else Path(f"{args.use_case}-ppo")
     parts = ["sharedenv", "train-arbitration", args.use_case, "--population", str(args.population),
-             "--timesteps", str(args.timesteps), "--seed", str(args.seed), "--eval-episodes",
-             str(args.eval_episodes)]
-    for flag, value in (("--learning-rate", args.learning_rate), ("--n-steps", args.n_steps),
-                        ("--n-epochs", args.n_epochs), ("--reward", args.reward)):
-        if value is not None:
-            parts += [flag, str(value)]
+             "--init", args.init]
+    flags = (_TEACHER_FLAGS if args.init == "teacher" else ()) + (
+        ("--timesteps", ""), ("--seed", ""), ("--eval-episodes", "")) + _PPO_FLAGS + (("--reward-scale", ""),)
+    for flag, _ in flags:
+        parts += [flag, str(getattr(args, _dest(flag)))]
+    if args.reward is not None:
+        parts += ["--reward", str(args.reward)]
     parts += ["--out", str(out)]
     record = train_arbitration(config, out, command=" ".join(shlex.quote(p) for p in parts))
     ev = record["evaluation"]
-    print(f"saved {Path(out).with_suffix('.json')} and .pt after {args.timesteps} steps in "
-          f"{record['train_seconds']} s wall, {record['train_cpu_seconds']} s CPU")
-    print("evaluation (trained vs random actions, same seeds): " + json.dumps(
+    print(f"saved {Path(out).with_suffix('.json')} and .pt: {record['train_cpu_seconds']} s CPU "
+          f"(initialisation {record['init_cpu_seconds']} s, PPO {args.timesteps} steps {record['ppo_cpu_seconds']} "
+          f"s), {record['train_seconds']} s wall")
+    print("evaluation (same seeds): " + json.dumps(
         {k: {m: (round(v, 3) if isinstance(v, float) else v) for m, v in ev[k].items()}
-         for k in ("trained", "random")}))
+         for k in ev if k != "population"}))
     return 0

@@ -26,6 +26,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sharedenv.config import USE_CASES, from_mapping, load_toml
+from sharedenv.control.arbitration.base import ArbitrationContext
 from sharedenv.control.arbitration.learned import (
     FEATURE_CLIP,
     FEATURES,
@@ -135,8 +136,11 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         nmpc_backend: the inner env's NMPC backend.
 
     ``reset(seed=s)`` draws the driver, its exposure and the inner episode's seed from the env's RNG;
-    ``info["driver"]``, ``info["inner_seed"]`` name them. The action space is ``Box(-1, 1, (n,))``, n = 1
-    (corrective: λ) or 2 (evasive: λ, e_ymax); out-of-range values are clipped by the limits.
+    ``info["driver"]``, ``info["inner_seed"]`` name them. ``context`` is the
+    :class:`~sharedenv.control.arbitration.base.ArbitrationContext` the current observation was computed from
+    (what a hand-written variant would decide from at the next step, e.g. a teacher's label). The action space
+    is ``Box(-1, 1, (n,))``, n = 1 (corrective: λ) or 2 (evasive: λ, e_ymax); out-of-range values are clipped by
+    the limits.
     """
 
     metadata = {"render_modes": []}
@@ -164,6 +168,7 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = spaces.Box(-FEATURE_CLIP, FEATURE_CLIP, shape=(len(FEATURES),), dtype=np.float32)
         self._driver: _Predictor | None = None
         self._driver_obs: np.ndarray | None = None
+        self.context: ArbitrationContext | None = None
         self._dt = self.env.plant_config.rates.control_dt
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -213,7 +218,8 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         return obs, reward, bool(terminated), bool(truncated), out
 
     def _observation(self) -> np.ndarray:
-        self._last_obs = self.arbitration.observe(self.env.arbitration_context()).astype(np.float32)
+        self.context = self.env.arbitration_context()
+        self._last_obs = self.arbitration.observe(self.context).astype(np.float32)
         return self._last_obs
 
     def _step_reward(self, info: Mapping[str, Any]) -> tuple[float, dict[str, float]]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -42,6 +43,10 @@ def test_default_limits_are_the_hand_written_variants():
     assert c.authority_rate_max * c.dt == pytest.approx(5.0)     # the NMPC's 100 N·m/s over 50 ms
     with pytest.raises(ConfigError, match="ey_lower < ey_upper_min"):
         LearnedLimits(ey_lower=1.0, ey_upper_min=0.5, ey_upper_max=2.0)
+    assert LearnedLimits(authority_rate_max=math.inf).apply([1.0], 0.0)[0] == 8.0       # the switch: no rate limit
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ConfigError, match="authority_rate_max"):
+            LearnedLimits(authority_rate_max=bad)
 
 
 @settings(max_examples=200, deadline=None)
@@ -169,3 +174,39 @@ def test_shipped_learned_arbitrations_load_and_decide(name, use_case):
     arb = make_arbitration(f"learned:{name}", use_case)
     d = arb.decide(_ctx(ego=np.zeros((H + 1, 2))))
     assert 0.0 <= d.authority <= arb.limits.authority_max
+
+
+@settings(max_examples=100, deadline=None)
+@given(use_case=st.sampled_from(["corrective", "evasive"]), frac=st.floats(0.0, 1.0), risk=st.booleans(),
+       prev=st.floats(0.0, 12.0))
+def test_action_of_inverts_the_mapping(use_case, frac, risk, prev):
+    from sharedenv.control.arbitration import ArbitrationDecision
+
+    lim = default_limits(use_case)
+    free = dataclasses.replace(lim, authority_rate_max=math.inf)
+    lam = frac * lim.authority_max
+    upper = np.full(H + 1, lim.ey_upper_max)
+    if risk:
+        upper[5:9] = lim.ey_upper_min + frac * (lim.ey_upper_max - lim.ey_upper_min)
+    a = lim.action_of(ArbitrationDecision(lam, np.full(H + 1, lim.ey_lower), upper, "assist"))
+    assert a.shape == (1 + lim.bound_action,) and (np.abs(a) <= 1.0).all()
+    got_lam, got_upper = free.apply(a, prev)               # no rate limit: the targets themselves
+    assert got_lam == pytest.approx(lam, abs=1e-9)
+    assert got_upper == pytest.approx(float(upper.min()) if lim.bound_action else lim.ey_upper_max, abs=1e-9)
+    lam_limited, _ = lim.apply(a, prev)                    # the rate limit acts after the mapping
+    step_limited = min(max(lam, prev - 5.0), prev + 5.0)
+    assert lam_limited == pytest.approx(min(max(step_limited, 0.0), lim.authority_max), abs=1e-9)
+
+
+def test_the_rules_decisions_as_actions():
+    from sharedenv.control.arbitration.rules import RulesArbitration
+
+    lim, rules = default_limits("evasive"), RulesArbitration()
+    ego = np.zeros((H + 1, 2))
+    ego[:, 0] = np.arange(H + 1) * 1.5
+    near = np.stack([60.0 - np.arange(H + 1) * 1.0, np.full(H + 1, 0.5)], axis=1)      # d(k) < 50 m later
+    np.testing.assert_allclose(lim.action_of(rules.decide(_ctx(ego=ego, others=(near,)))), [1.0, -1.0])
+    np.testing.assert_allclose(lim.action_of(rules.decide(_ctx(ego=ego))), [-0.5, 1.0])
+    fuzzy = make_arbitration("fuzzy", "corrective")
+    d = fuzzy.decide(_ctx())
+    np.testing.assert_allclose(default_limits("corrective").action_of(d), [d.authority / 4.0 - 1.0])

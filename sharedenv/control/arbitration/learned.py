@@ -44,7 +44,7 @@ from sharedenv.config import USE_CASES, NmpcConfig, RateParams
 from sharedenv.control.arbitration.base import ArbitrationContext, ArbitrationDecision, _const
 from sharedenv.control.arbitration.fuzzy import FuzzyConfig
 from sharedenv.control.arbitration.rules import RulesConfig, stage_distances
-from sharedenv.validation import ConfigError, check_fields, positive, ranged
+from sharedenv.validation import ConfigError, check_fields, check_range, positive, ranged
 
 __all__ = ["FEATURES", "FEATURE_SCALES", "FEATURE_CLIP", "DTC_CAP", "DISTANCE_CAP", "LearnedLimits",
            "default_limits", "action_size", "MlpPolicy", "LearnedArbitration"]
@@ -74,8 +74,8 @@ class LearnedLimits:
 
     authority_max: float = ranged(8.0, 0.0, 50.0, low_open=True)
     """Largest λ [N·m]."""
-    authority_rate_max: float = positive(NmpcConfig().torque_rate_max)
-    """Largest |dλ/dt| [N·m/s] (inf: no rate limit)."""
+    authority_rate_max: float = NmpcConfig().torque_rate_max
+    """Largest |dλ/dt| [N·m/s] (> 0; inf: no rate limit)."""
     ey_lower: float = ranged(FuzzyConfig().ey_lower, -10.0, 10.0)
     """Lower e_y bound of every stage [m]."""
     ey_upper_min: float = ranged(FuzzyConfig().ey_upper, -10.0, 10.0)
@@ -89,6 +89,8 @@ class LearnedLimits:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.authority_rate_max != math.inf:
+            check_range(self, "authority_rate_max", 0.0, None, low_open=True)
         if not self.ey_lower < self.ey_upper_min <= self.ey_upper_max:
             raise ConfigError(f"LearnedLimits: need ey_lower < ey_upper_min ≤ ey_upper_max, got "
                               f"{self.ey_lower!r}, {self.ey_upper_min!r}, {self.ey_upper_max!r} [m]")
@@ -113,6 +115,18 @@ class LearnedLimits:
         if self.bound_action:
             upper = self.ey_upper_min + 0.5 * (a[1] + 1.0) * (self.ey_upper_max - self.ey_upper_min)
         return lam, upper
+
+    def action_of(self, decision: ArbitrationDecision) -> np.ndarray:
+        """The normalised action whose targets are a decision's λ and lowest upper bound: the inverse of
+        :meth:`apply`'s linear mapping (before the rate limit), a₀ = 2λ/λ_max − 1 and, with a bound action,
+        a₁ = 2(e_ymax − lo)/(hi − lo) − 1, clipped to [−1, 1]. E.g. a hand-written variant's decision as a
+        label for behaviour cloning (the rules' decision under risk, λ = 12 N·m and e_ymax = −1.25 m at the risk
+        stages, is (1, −1); without risk, 3 N·m and 1.5 m everywhere, (−0.5, 1))."""
+        a = [2.0 * float(decision.authority) / self.authority_max - 1.0]
+        if self.bound_action:
+            low = float(np.min(decision.ey_upper))
+            a.append(2.0 * (low - self.ey_upper_min) / (self.ey_upper_max - self.ey_upper_min) - 1.0)
+        return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
 
 
 def default_limits(use_case: str) -> LearnedLimits:
