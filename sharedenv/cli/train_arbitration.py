@@ -38,35 +38,37 @@ def add_parser(subparsers: Any) -> None:
                     "(its description, the command, CPU time and evaluation); use it as the study condition "
                     "learned:OUT.")
     p.add_argument("use_case", choices=USE_CASES)
-    p.add_argument("--population", default=TRAIN_POPULATION, help="driver population, name or TOML path")
+    p.add_argument("--population", default=TRAIN_POPULATION, metavar="NAME|PATH",
+                   help="driver population, name or TOML path")
     p.add_argument("--init", choices=("teacher", "none"), default="teacher",
                    help="actor initialisation: behaviour cloning + DAgger of the paper's arbitration, or none "
                         "(PPO from random weights)")
-    p.add_argument("--dagger-rounds", type=int_at_least(0, 100), default=3,
+    p.add_argument("--dagger-rounds", type=int_at_least(0, 100), default=3, metavar="N",
                    help="DAgger rounds after the teacher's round (--init teacher)")
-    p.add_argument("--teacher-episodes", type=int_at_least(1, 10_000), default=16,
+    p.add_argument("--teacher-episodes", type=int_at_least(1, 10_000), default=16, metavar="N",
                    help="episodes per initialisation round (--init teacher)")
-    p.add_argument("--bc-epochs", type=int_at_least(1, 10_000), default=30,
+    p.add_argument("--bc-epochs", type=int_at_least(1, 10_000), default=30, metavar="N",
                    help="cloning passes over the data after each round (--init teacher)")
-    p.add_argument("--value-epochs", type=int_at_least(0, 10_000), default=20,
+    p.add_argument("--value-epochs", type=int_at_least(0, 10_000), default=20, metavar="N",
                    help="passes of the value pre-fit (--init teacher; 0: none)")
-    p.add_argument("--timesteps", type=int_at_least(0), default=100_000,
+    p.add_argument("--timesteps", type=int_at_least(0), default=100_000, metavar="N",
                    help="PPO env steps after the initialisation (0: ship the clone)")
-    p.add_argument("--seed", type=int_at_least(0, 2**31 - 1), default=0, help="seed of torch, numpy and the env")
-    p.add_argument("--eval-episodes", type=int_at_least(1, 10_000), default=16,
+    p.add_argument("--seed", type=int_at_least(0, 2**31 - 1), default=0, metavar="S",
+                   help="seed of torch, numpy and the env")
+    p.add_argument("--eval-episodes", type=int_at_least(1, 10_000), default=16, metavar="N",
                    help="episodes of the final evaluation")
-    p.add_argument("--learning-rate", type=float_in(1e-8, 1.0), default=1e-4, help="PPO Adam step size")
-    p.add_argument("--n-steps", type=int_at_least(2, 1_000_000), default=2048, help="PPO rollout length")
-    p.add_argument("--n-epochs", type=int_at_least(1, 1000), default=5, help="PPO passes per rollout")
-    p.add_argument("--clip-range", type=float_in(1e-6, 1.0), default=0.1, help="PPO ratio clip")
-    p.add_argument("--log-std-init", type=float_in(-10.0, 2.0), default=-2.0,
+    p.add_argument("--learning-rate", type=float_in(1e-8, 1.0), default=1e-4, metavar="X", help="PPO Adam step size")
+    p.add_argument("--n-steps", type=int_at_least(2, 1_000_000), default=2048, metavar="N", help="PPO rollout length")
+    p.add_argument("--n-epochs", type=int_at_least(1, 1000), default=5, metavar="N", help="PPO passes per rollout")
+    p.add_argument("--clip-range", type=float_in(1e-6, 1.0), default=0.1, metavar="X", help="PPO ratio clip")
+    p.add_argument("--log-std-init", type=float_in(-10.0, 2.0), default=-2.0, metavar="X",
                    help="initial log standard deviation of PPO's Gaussian (normalised action; use about -0.5 "
                         "with --init none)")
-    p.add_argument("--reward-scale", type=float_in(1e-6, 1.0), default=0.1,
+    p.add_argument("--reward-scale", type=float_in(1e-6, 1.0), default=0.1, metavar="X",
                    help="factor on the rewards PPO and the value pre-fit see (evaluations are unscaled)")
-    p.add_argument("--reward", type=Path, default=None,
+    p.add_argument("--reward", type=Path, default=None, metavar="TOML",
                    help="TOML of ArbitrationReward weights (default: the documented defaults)")
-    p.add_argument("--out", type=Path, default=None, help="output stem (default <use_case>-ppo)")
+    p.add_argument("--out", type=Path, default=None, metavar="STEM", help="output stem (default <use_case>-ppo)")
     p.set_defaults(func=_run)
 
 
