@@ -84,9 +84,9 @@ class ImitationParams:
     """Minibatch size [samples]."""
     learning_rate: float = ranged(1e-3, 0.0, 1.0, low_open=True)
     """Adam step size of cloning and of the value pre-fit [-]."""
-    balance: bool = True
+    balance: bool = False
     """Weight each action component's squared error by 1 / the variance of its labels (:func:`action_weights`;
-    False: the plain MSE)."""
+    False: the plain MSE; the shipped surrogate recipes set it)."""
     value_epochs: int = ranged(10, 0, 10_000)
     """Passes of the value pre-fit (PPO; 0 = none) [-]."""
     gamma: float = ranged(0.99, 0.0, 1.0)
