@@ -57,7 +57,9 @@ def test_few_hundred_episodes_rss_bounded() -> None:
 
 # ------------------------------------------------------------------------------------------------ SIGINT
 
-STUDY = ["study", "corrective", "--drivers", "4", "--events", "3", "--set", "duration=6.0",
+EPISODES = 48
+"""4 drivers × 6 events × 2 conditions: enough episodes that a loaded machine still interrupts mid-study."""
+STUDY = ["study", "corrective", "--drivers", "4", "--events", "6", "--set", "duration=6.0",
          "--set", "driver.overtake_time=[2.0,3.0]", "--no-progress"]
 
 
@@ -97,7 +99,7 @@ def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     out = tmp_path_factory.mktemp("study") / "ref"
     p = _run_study(out, 2)
     assert p.returncode == 0, p.stderr
-    assert "24 episodes run, 0 resumed" in p.stdout
+    assert f"{EPISODES} episodes run, 0 resumed" in p.stdout
     return (out / "kpis.json").read_bytes()
 
 
@@ -122,11 +124,11 @@ def test_study_interrupted_by_sigint_leaves_valid_files_and_resumes(tmp_path: Pa
     if workers == 1:      # (spawned workers print their own KeyboardInterrupt tracebacks: reported)
         assert "Traceback" not in err, err
     done = _check_every_file_loads(out, tolerate_json_tmp=True)
-    assert after <= done < 24
+    assert after <= done < EPISODES
     assert not (out / "kpis.json").exists()
 
     p = _run_study(out, workers)                  # rerun: resumes, completes, same result
     assert p.returncode == 0, p.stderr
-    assert f"{24 - done} episodes run, {done} resumed" in p.stdout
-    assert _check_every_file_loads(out) == 24
+    assert f"{EPISODES - done} episodes run, {done} resumed" in p.stdout
+    assert _check_every_file_loads(out) == EPISODES
     assert (out / "kpis.json").read_bytes() == uninterrupted
