@@ -5,7 +5,8 @@ Three parts, each on fixed seeds, deterministic policies, the shipped scenarios,
 1. **Manoeuvres** (:mod:`sharedenv.drivers.maneuvers`): per driver, episodes with an overtake attempt, a
    completed overtake, an abort, a crash, a road departure (corrective), evasions (evasive), as k/n with Wilson
    95 % intervals, beside the scripted population (the demonstrators, with and without the scenario's overtake
-   cue) and, for the corrective use case, in the clear-oncoming-lane variant (``oncoming.count = 0``).
+   cue) and, for the corrective use case, in the clear-oncoming-lane variant (``oncoming.count = 0``); the
+   population row drives episode k with surrogate k mod n, as the scripted rows drive driver k mod 8.
 2. **Human-likeness**: ``sharedenv validate-drivers`` statistics (:mod:`sharedenv.drivers.validation`) of the
    surrogate populations beside the scripted population's (docs/driver-validation.json).
 3. **Co-adaptation**: the surrogate trained under manual driving and the one trained with fuzzy arbitration in
@@ -71,6 +72,17 @@ def _surrogate_factory(name: str) -> Any:
     return make
 
 
+def _population_factory(population: str) -> Any:
+    """The surrogates of a population, episode seed k driven by surrogate k mod n (as the scripted rows)."""
+    drivers = [SurrogateDriver.load(spec.path) for spec in load_population(population)]
+
+    def make(seed: int) -> SurrogateDriver:
+        driver = drivers[seed % len(drivers)]
+        driver.reset(seed)
+        return driver
+    return make
+
+
 def _cell(env: Any, make: Any, use_case: str, episodes: int) -> dict[str, Any]:
     return summary(drive(env, make, range(FIRST_SEED, FIRST_SEED + episodes), use_case))
 
@@ -114,6 +126,9 @@ def maneuvers(episodes: int) -> dict[str, Any]:
             if use_case == "corrective":
                 rows["scripted D1-D8 (study: overtake cue)"] = _cell(env, _scripted_factory(env, cue=True),
                                                                      use_case, episodes)
+            pop = f"surrogates-{use_case}"
+            members = ", ".join(s.name for s in load_population(pop))
+            rows[f"population {pop} ({members})"] = _cell(env, _population_factory(pop), use_case, episodes)
             for name in names:
                 rows[name] = _cell(env, _surrogate_factory(name), use_case, episodes)
             out[f"{use_case}/{variant}"] = rows
