@@ -13,7 +13,8 @@ driving for evasive); any other name is an arbitration spec for
 Execution. The jobs (condition, driver, event seed) are grouped into batches; :func:`run_batch` is a pure
 function of one batch (no files, no global state that changes results) returning one :class:`EpisodeResult`
 per job. A *backend* maps :func:`run_batch` over batches and yields results as they complete:
-:func:`local_backend` (a ``spawn`` process pool; in-process for one worker) is the default; a Ray backend
+:class:`LocalPool` (a process pool kept for the whole command, its workers forked from a fork server that
+imported the package once; in-process for one worker) is the default; a Ray backend
 (:mod:`sharedenv.study.ray_backend`) has the same signature. The main process writes each result atomically
 under ``out/episodes/`` (``<condition>/<driver>_e<k>.npz`` episode log, then ``.json`` with the job
 fingerprint, the log digest and the KPIs, :mod:`sharedenv.study.storage`); a rerun with the same configuration
@@ -36,6 +37,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import multiprocessing.context
+import os
 import signal
 import sys
 import threading
@@ -43,7 +46,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,12 +59,14 @@ from sharedenv.files import write_atomic
 from sharedenv.kpi import EpisodeKpis, episode_kpis
 from sharedenv.study.digest import _fingerprint, code_digest
 from sharedenv.study.jobs import Batch, EpisodeResult, Job, StudyConfig, StudyConfigError, arbitration_for, make_jobs
-from sharedenv.study.report import EpisodeRecord, write_report
 from sharedenv.study.storage import _load, _store, claim_study_folder
 from sharedenv.world.scenario import ScenarioConfig
 
+if TYPE_CHECKING:   # the report (statistics, scipy) is imported where it is used: pool workers never need it
+    from sharedenv.study.report import EpisodeRecord
+
 __all__ = ["StudyResult", "Backend", "LocalPool", "run_episode", "run_batch", "local_backend", "run_study",
-           "kpi_table"]
+           "kpi_table", "default_batch_size", "local_batch_size"]
 
 
 _ENV_CACHE: dict[tuple[str, str, str, str], Any] = {}
@@ -150,13 +155,50 @@ Backend = Callable[[Sequence[Batch], int], Iterator[list[EpisodeResult]]]
 results as soon as they are done (in any order)."""
 
 
-class LocalPool:
-    """The local backend: one ``spawn`` process pool for the whole command (a sweep's studies share it).
+def default_batch_size(n_jobs: int, cpus: int, per_cpu: int = 4, largest: int = 8) -> int:
+    """Episodes per task: about ``per_cpu`` tasks per CPU (load balance), at most ``largest`` each."""
+    return max(1, min(largest, n_jobs // max(1, per_cpu * cpus)))
 
-    Created on first use with ``workers`` processes and kept until :meth:`close` (or the ``with`` block ends),
-    so the workers import sharedenv, load the compiled kernels and build their envs once per command, not once
-    per study. ``workers <= 1`` (or a single batch) runs in this process. Thread-safe: a sweep's rows run
-    concurrently, their batches interleaved in the one pool (``concurrent`` = True tells :mod:`sharedenv.study.sweep`).
+
+def local_batch_size(n_jobs: int, workers: int) -> int:
+    """Episodes per task of the local pool: about 8 tasks per worker, at most 4 episodes each (1 for small
+    studies). A task of a few episodes keeps a worker busy for a few tenths of a second without the main
+    process, whose storing and reporting then delay the feeding of the workers less; small enough that the
+    last tasks leave little imbalance and the progress bar advances every few episodes."""
+    return default_batch_size(n_jobs, workers, per_cpu=8, largest=4)
+
+
+_PRELOAD = ("sharedenv.study.run", "sharedenv.envs.shared_control")
+"""Modules the pool's fork server imports once (the worker code and the env with its compiled kernels)."""
+
+
+def _pool_context() -> multiprocessing.context.BaseContext:
+    """The start method of the pool's workers: ``forkserver`` where the platform has it (Linux, macOS), with
+    :data:`_PRELOAD` imported once by the fork server, so every worker is forked from an already-imported
+    process instead of re-importing everything as a ``spawn`` worker does; else (Windows) ``spawn``.
+
+    The fork server is one per process (:mod:`multiprocessing`): if something else started it before (e.g.
+    a stable-baselines3 ``SubprocVecEnv``), its workers import the modules themselves, with the same results.
+    As with ``spawn``, a worker runs the main script's top level again (as ``__mp_main__``; not for
+    ``python -m`` modules such as ``python -m sharedenv.cli``), so a script that uses the pool imports its
+    heavy modules inside its main function.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(_PRELOAD))
+    return ctx
+
+
+class LocalPool:
+    """The local backend: one process pool for the whole command (a sweep's studies share it).
+
+    Created on first use (or by :meth:`start`) with ``workers`` processes and kept until :meth:`close` (or
+    the ``with`` block ends), so the workers import sharedenv, load the compiled kernels and build their envs
+    once per command, not once per study. The workers are forked from a fork server that imported the
+    package once (:func:`_pool_context`). ``workers <= 1`` (or a single batch) runs in this process.
+    Thread-safe: a sweep's rows run concurrently, their batches interleaved in the one pool (``concurrent``
+    = True tells :mod:`sharedenv.study.sweep`).
     """
 
     concurrent = True
@@ -164,15 +206,37 @@ class LocalPool:
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._size = 0
+        self._ready: Any = None
+        """Queue on which every worker reports ``(pid, time.time())`` when its initializer has finished."""
         self._lock = threading.Lock()
 
     def _executor(self, workers: int) -> ProcessPoolExecutor:
         with self._lock:
             if self._pool is None:
-                ctx = multiprocessing.get_context("spawn")
-                self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+                ctx = _pool_context()
+                self._ready = ctx.Queue()
+                self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                                 initargs=(self._ready,))
                 self._size = workers
             return self._pool
+
+    def start(self, workers: int) -> None:
+        """Create the pool and start its ``workers`` processes now (nothing for ``workers <= 1`` or a pool that
+        exists already): they come up in the background while this process does its own work (reading the
+        configuration, checking the stored episodes)."""
+        if workers <= 1 or self._pool is not None:
+            return
+        pool = self._executor(workers)
+        for _ in range(workers):     # the executor starts one process per task while none is idle
+            pool.submit(int)
+
+    def ready(self, timeout: float = 60.0) -> list[tuple[int, float]]:
+        """Wait until every worker of the pool has started; ``(pid, time.time() at which its initializer had
+        finished)`` per worker, in that order ([] without a pool). Raises ``queue.Empty`` after ``timeout`` s."""
+        if self._pool is None:
+            return []
+        reports = [self._ready.get(timeout=timeout) for _ in range(self._size)]
+        return sorted(reports, key=lambda r: r[1])
 
     def __call__(self, batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
         if workers <= 1 or (len(batches) <= 1 and self._pool is None):
@@ -195,7 +259,7 @@ class LocalPool:
         with self._lock:
             if self._pool is not None:
                 self._pool.shutdown(wait=True, cancel_futures=True)
-                self._pool = None
+                self._pool, self._ready = None, None
 
     def __enter__(self) -> LocalPool:
         return self
@@ -205,16 +269,18 @@ class LocalPool:
 
 
 def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
-    """Run batches in this process (workers = 1) or in a ``spawn`` process pool that lives for this call."""
+    """Run batches in this process (workers = 1) or in a process pool that lives for this call."""
     with LocalPool() as pool:
         yield from pool(batches, workers)
 
 
-def _worker_init() -> None:
-    """Pool-worker initializer: ignore Ctrl-C (the main process stops the pool) and load the env code and its
-    compiled kernels before the first batch arrives."""
+def _worker_init(ready: Any) -> None:
+    """Pool-worker initializer: ignore Ctrl-C (the main process stops the pool), load the env code and its
+    compiled kernels before the first batch arrives (already loaded in a worker forked from the fork server),
+    then report ``(pid, time.time())`` on ``ready``."""
     _ignore_sigint()
     import sharedenv.envs.shared_control  # noqa: F401
+    ready.put((os.getpid(), time.time()))
 
 
 def _ignore_sigint() -> None:
@@ -253,13 +319,37 @@ def _percentiles(a: Sequence[float]) -> dict[str, float | None]:
             "max": float(arr.max()), "total": float(arr.sum())}
 
 
-def _trace_job(config: StudyConfig, jobs: Sequence[Job], kpis: Mapping[Job, EpisodeKpis]) -> Job:
-    """The first episode (driver, event order) of ``shared`` (else the first condition) with an event in which
-    the ego left its lane or that was not safe (else any event, else the first episode)."""
-    cond = "shared" if "shared" in config.conditions else config.conditions[0]
-    mine = [j for j in jobs if j.condition == cond]
-    telling = (j for j in mine if any(e.entered or e.outcome != "safe" for e in kpis[j].events))
-    return next(telling, next((j for j in mine if kpis[j].events), mine[0]))
+class _TraceChoice:
+    """The trace episode, chosen as the episodes come in: the first episode (driver, event order) of ``shared``
+    (else the first condition) with an event in which the ego left its lane or that was not safe (else any
+    event, else the first episode). :meth:`update` names it as soon as every episode before it is known, so
+    its figure is drawn while the others still run; None until then."""
+
+    def __init__(self, config: StudyConfig, jobs: Sequence[Job]) -> None:
+        cond = "shared" if "shared" in config.conditions else config.conditions[0]
+        self._mine = [j for j in jobs if j.condition == cond]
+        self._known = 0
+        """The episodes before this index are known and not telling."""
+
+    def update(self, kpis: Mapping[Job, EpisodeKpis]) -> Job | None:
+        mine = self._mine
+        while self._known < len(mine) and mine[self._known] in kpis:
+            j = mine[self._known]
+            if any(e.entered or e.outcome != "safe" for e in kpis[j].events):
+                return j
+            self._known += 1
+        if self._known < len(mine):
+            return None
+        return next((j for j in mine if kpis[j].events), mine[0])
+
+
+def _plot_trace(job: Job, root: Path, config: StudyConfig) -> Path:
+    """Draw ``trace.png`` of a stored episode into the study folder (``root`` = its ``episodes/``)."""
+    from sharedenv.study.report import plot_trace
+
+    log = EpisodeLog.load(root / f"{job.stem}.npz")
+    with _REPORT_LOCK:
+        return plot_trace(log, config.use_case, root.parent / "trace.png", config.kpi_config())
 
 
 def kpi_table(kpis: Mapping[str, Any]) -> str:
@@ -271,17 +361,23 @@ def kpi_table(kpis: Mapping[str, Any]) -> str:
 
 
 def run_study(config: StudyConfig, progress: bool = True, backend: Backend | None = None,
-              batch_size: int = 1) -> StudyResult:
+              batch_size: int | None = None) -> StudyResult:
     """Run (or resume) a study and write its report; see the module docstring.
 
     Args:
         config: the study.
         progress: show a tqdm progress bar on stderr.
-        backend: how batches are executed (default :func:`local_backend`).
-        batch_size: jobs per batch (1 for the local pool; larger amortises a remote backend's overhead).
+        backend: how batches are executed (default: a :class:`LocalPool` for this call).
+        batch_size: jobs per batch (None: :func:`local_batch_size` on a :class:`LocalPool`, else 1; larger
+            amortises a backend's per-task overhead; the results are the same for any size).
     """
+    from sharedenv.study.report import EpisodeRecord, write_report
+
     if config.recorded:
         return _score_recorded(config)
+    if backend is None:
+        with LocalPool() as pool:
+            return run_study(config, progress, pool, batch_size)
     t_start = time.perf_counter()
     out = Path(config.out)
     claim_study_folder(out)
@@ -289,6 +385,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     scenario = config.scenario_config()
     kpi = config.kpi_config()
     jobs = make_jobs(config)
+    if isinstance(backend, LocalPool) and len(jobs) > 1:
+        backend.start(config.workers)  # the workers start while this process checks the stored episodes
     code = code_digest()
     prints = {j: _fingerprint(j, config.use_case, scenario, config.action_mode, code) for j in jobs}
     kpis_of: dict[Job, EpisodeKpis] = {}
@@ -306,19 +404,27 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "study.json", json.dumps({"config": config.as_dict(), "episodes": len(jobs)},
                                                  sort_keys=True, indent=2) + "\n")
-    batches = [Batch(config.use_case, scenario, config.action_mode, tuple(todo[i:i + batch_size]), kpi)
-               for i in range(0, len(todo), max(1, batch_size))]
+    if batch_size is None:
+        batch_size = local_batch_size(len(todo), config.workers) if isinstance(backend, LocalPool) else 1
+    size = max(1, batch_size)
+    batches = [Batch(config.use_case, scenario, config.action_mode, tuple(todo[i:i + size]), kpi)
+               for i in range(0, len(todo), size)]
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), initial=resumed, desc=f"{config.use_case} study", unit="ep",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    choice = _TraceChoice(config, jobs) if jobs else None
+    trace_job = choice.update(kpis_of) if choice else None
+    trace_figure = _plot_trace(trace_job, root, config) if trace_job else None
     try:
-        for results in (backend or local_backend)(batches, config.workers):
+        for results in backend(batches, config.workers):
             for r in results:
                 _store(r, root, prints[r.job])
                 kpis_of[r.job], wall[r.job] = r.kpis, r.wall_time
                 solve_ms.append(r.log["nmpc_ms"][r.log["nmpc_status"] >= 0])
                 bar.update(1)
+            if choice and trace_figure is None and (trace_job := choice.update(kpis_of)) is not None:
+                trace_figure = _plot_trace(trace_job, root, config)  # meanwhile the workers go on
     finally:
         bar.close()
     records = {c: [EpisodeRecord(j.driver.name, j.seed, kpis_of[j]) for j in jobs if j.condition == c]
@@ -329,16 +435,19 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     empty = [c for c, r in records.items() if not r]
     if empty:
         raise StudyConfigError("conditions", f"no episode of condition(s) {empty} in {config.drivers}")
-    trace_job = _trace_job(config, jobs, kpis_of) if jobs else None
-    if trace_job is not None:
-        trace = EpisodeLog.load(root / f"{trace_job.stem}.npz")
+    trace: EpisodeLog | None = None
+    if choice is not None:
+        trace_job = choice.update(kpis_of)
+        assert trace_job is not None  # every episode is known now
+        trace_figure = trace_figure or _plot_trace(trace_job, root, config)
         trace_info: dict[str, Any] = {"condition": trace_job.condition, "driver": trace_job.driver.name,
                                       "seed": trace_job.seed}
     else:
         cond, path = _first_recorded(config, recorded)
         trace, trace_info = EpisodeLog.load(path), {"condition": cond, "file": str(path)}
     with _REPORT_LOCK:     # matplotlib is not thread-safe: a sweep's concurrent rows report one at a time
-        paths = write_report(records, config.use_case, out, trace=trace, config=kpi, order=config.conditions)
+        paths = write_report(records, config.use_case, out, trace=trace, config=kpi, order=config.conditions,
+                             trace_figure=trace_figure)
     kpis = json.loads(paths["kpis"].read_text(encoding="utf-8"))
     paths["study"] = out / "study.json"
     ms = np.concatenate(solve_ms) if solve_ms else np.zeros(0)
@@ -364,6 +473,8 @@ def _recorded_records(config: StudyConfig) -> dict[str, list[tuple[EpisodeRecord
     A session counts for the condition the population file names; its log must have been recorded in this
     use case under that condition's arbitration (``meta["arbitration"]``), else StudyConfigError. Sessions of
     conditions that the study does not run are left out. A log's seed is ``meta["seed"]`` (else its index)."""
+    from sharedenv.study.report import EpisodeRecord
+
     out: dict[str, list[tuple[EpisodeRecord, Path]]] = {c: [] for c in config.conditions}
     kpi = config.kpi_config()
     for spec in config.selected_drivers():
@@ -406,6 +517,8 @@ def _score_recorded(config: StudyConfig) -> StudyResult:
     A log's condition is ``meta["condition"]`` if present, else the study condition whose arbitration is
     ``meta["arbitration"]``; its seed is ``meta["seed"]`` (or its file index). ``n_events`` does not apply.
     """
+    from sharedenv.study.report import EpisodeRecord, write_report
+
     t_start = time.perf_counter()
     claim_study_folder(Path(config.out))
     sessions = config.recorded_sessions()

@@ -420,7 +420,7 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], use_case: str, path: Path) -> 
 
 
 def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: Backend | None = None,
-              batch_size: int = 1, progress: bool = True) -> dict[str, Any]:
+              batch_size: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) every row's study, then write sweep.md / .csv / .json / .png; return the sweep.json
     document (``rows`` in grid order).
 
@@ -439,7 +439,7 @@ def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: B
         concurrent = bool(getattr(backend, "concurrent", False)) and workers > 1 and len(studies) > 1
         if concurrent:
             assert isinstance(backend, LocalPool)
-            backend._executor(workers)       # one pool before the rows start, so no row runs in this process
+            backend.start(workers)       # one pool before the rows start, so no row runs in this process
             with ThreadPoolExecutor(max_workers=len(studies)) as rows_pool:
                 futures = [rows_pool.submit(run_study, study, False, backend, batch_size) for _, study in studies]
                 results = [f.result() for f in futures]
