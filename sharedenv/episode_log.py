@@ -149,6 +149,22 @@ class EpisodeLog:
         log._rows = [tuple(arrays[k][i] for k in LOG_COLUMNS) for i in range(n or 0)]
         return log
 
+    # ---------------------------------------------------------------- pickling (pool workers -> main process)
+    def __getstate__(self) -> dict[str, Any]:
+        """Meta and the steps as one float64 block (n × len(LOG_COLUMNS)): what a pool worker sends back, a
+        fraction of the bytes of the rows' Python floats plus the cached columns (same values bit for bit)."""
+        if self._arrays is not None:
+            data = np.column_stack([self._arrays[k] for k in LOG_COLUMNS])
+        else:
+            data = np.array(self._rows, dtype=np.float64).reshape(len(self._rows), len(LOG_COLUMNS))
+        return {"meta": self.meta, "data": data}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        data = np.asarray(state["data"], dtype=np.float64)
+        self.meta = state["meta"]
+        self._rows = [tuple(row) for row in data.tolist()]
+        self._arrays = None
+
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | Path) -> Path:
         """Write a compressed .npz atomically (temp file + rename)."""

@@ -132,6 +132,31 @@ def test_pickle_and_deepcopy_continue_identically(env_id: str) -> None:
             assert r.tobytes() == g.tobytes()
 
 
+def test_pickled_episode_log_is_the_same_log_in_one_float_block() -> None:
+    """What a pool worker sends back: the same columns bit for bit, meta and length, with or without the cached
+    columns, appendable afterwards, and the cached columns never sent beside the rows (one 8-byte float per
+    value plus meta)."""
+    env = gym.make(IDS[0]).unwrapped
+    env.reset(seed=2)
+    for _ in range(200):
+        _, _, terminated, truncated, _ = env.step(np.array([0.0], dtype=np.float32))
+        if terminated or truncated:
+            break
+    log = env.episode_log
+    assert len(log) >= 50
+    plain = pickle.dumps(log, protocol=pickle.HIGHEST_PROTOCOL)
+    _ = log.columns
+    cached = pickle.dumps(log, protocol=pickle.HIGHEST_PROTOCOL)
+    block = 8 * len(log) * len(LOG_COLUMNS)
+    assert block < len(plain) < block + 4096 and block < len(cached) < block + 4096
+    for blob in (plain, cached):
+        back = pickle.loads(blob)
+        assert len(back) == len(log) and back.meta == log.meta and back.digest() == log.digest()
+        assert all(back[k].tobytes() == log[k].tobytes() for k in LOG_COLUMNS)
+        back.append_values(log._rows[-1])
+        assert len(back) == len(log) + 1 and back["t"][-1] == log["t"][-1]
+
+
 def test_async_vector_env() -> None:
     envs = gym.vector.AsyncVectorEnv([lambda: gym.make("sharedenv/Corrective-v1", arbitration="fixed:3")] * 2)
     try:
