@@ -375,10 +375,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._authority, self._mode = lam, mode
 
         # world
-        st = self.plant.state
-        s, l, lane_heading = world.road.to_road(float(st[IX]), float(st[IY]))
-        e_psi_new = (float(st[IPSI]) - lane_heading + math.pi) % _TWO_PI - math.pi
-        speed = float(st[IVX])
+        s, l, lane_heading = world.road.to_road(float(state[IX]), float(state[IY]))
+        e_psi_new = (float(state[IPSI]) - lane_heading + math.pi) % _TWO_PI - math.pi
+        speed = float(state[IVX])
         world.step(dt, s, l, speed, e_psi_new)
         ds = s - self._s
         self._s, self._e_y, self._e_psi = s, l, e_psi_new
