@@ -186,9 +186,7 @@ def teacher_init(policy: Any, env: ArbitrationEnv, params: ImitationParams, seed
             act = lambda obs, _: policy.predict(obs, deterministic=True)[0]             # noqa: E731
         seeds = [_episode_seed(seed, r, 0, e) for e in range(params.episodes)]
         last, summary = _rollouts(env, seeds, act, teacher, params.gamma, reward_scale)
-        for name in ("obs", "actions", "returns"):
-            getattr(data, name).extend(getattr(last, name))
-        data.episodes += last.episodes
+        data.extend(last)
         policy.set_training_mode(True)
         loss = clone(policy, data, params, generator)
         rounds.append({"round": r, "driver": "teacher" if r == 0 else "policy", "episodes": last.episodes,
