@@ -7,7 +7,8 @@ Cases (passive driver, action 0; autoreset included): ``sharedenv.make_vec(id, n
 env after another), so both sides simulate the same situations; steps/s counts env steps, per core = per CPU
 second of this process (``time.process_time``), so other jobs on the machine do not enter the ratio.
 ``--train-steps K`` also times ``sharedenv train corrective --timesteps K`` with ``--n-envs 2`` (SubprocVecEnv)
-and with ``--n-envs n --vec native`` (wall time of ``model.learn`` as the command prints it, plus the whole command).
+and with ``--n-envs n --vec native``: the wall times the command prints (the imitation pre-training, the RL
+part ``model.learn``, both together) and the whole command.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ def _vector(env_id: str, n: int, steps: int, arbitration: str | None) -> tuple[f
     return n * steps / (time.perf_counter() - w0), n * steps / (time.process_time() - c0)
 
 
-def _train(timesteps: int, extra: list[str]) -> tuple[float, float]:
+def _train(timesteps: int, extra: list[str]) -> dict[str, float]:
     out = Path("/tmp") / f"bench_vector_{time.time_ns()}.zip"
     cmd = [sys.executable, "-m", "sharedenv.cli", "train", "corrective", "--timesteps", str(timesteps),
            "--eval-every", "0", "--no-progress", "--out", str(out), *extra]
@@ -67,8 +68,11 @@ def _train(timesteps: int, extra: list[str]) -> tuple[float, float]:
     res = subprocess.run(cmd, capture_output=True, text=True, check=True)
     total = time.perf_counter() - t0
     out.unlink(missing_ok=True)
-    m = re.search(r"in ([0-9.]+) s", res.stdout)
-    return (float(m.group(1)) if m else float("nan")), total
+    train = re.search(r"in ([0-9.]+) s wall", res.stdout)
+    split = re.search(r"imitation ([0-9.]+) s, RL ([0-9.]+) s", res.stdout)
+    nan = float("nan")
+    return {"train": float(train.group(1)) if train else nan, "imitation": float(split.group(1)) if split else 0.0,
+            "rl": float(split.group(2)) if split else (float(train.group(1)) if train else nan), "command": total}
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -106,11 +110,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.train_steps:
         sub = _train(args.train_steps, ["--n-envs", "2"])
         nat = _train(args.train_steps, ["--n-envs", str(args.n), "--vec", "native"])
-        result["train"] = {"subproc_2": sub, f"native_{args.n}": nat, "speedup_learn": sub[0] / nat[0],
-                           "speedup_command": sub[1] / nat[1]}
-        print(f"train {args.train_steps} steps: --n-envs 2 subproc learn {sub[0]:.1f} s (command {sub[1]:.1f} s); "
-              f"--n-envs {args.n} --vec native learn {nat[0]:.1f} s (command {nat[1]:.1f} s): "
-              f"{sub[0] / nat[0]:.2f}x / {sub[1] / nat[1]:.2f}x")
+        result["train"] = {"subproc_2": sub, f"native_{args.n}": nat,
+                           **{f"speedup_{k}": sub[k] / nat[k] for k in sub if nat[k] > 0}}
+        print(f"train {args.train_steps} steps, wall s (--n-envs 2 subproc | --n-envs {args.n} --vec native | ratio):")
+        for k in sub:
+            ratio = f"{sub[k] / nat[k]:.2f}x" if nat[k] > 0 else "-"
+            print(f"  {k:10s} {sub[k]:8.1f} {nat[k]:8.1f} {ratio:>8s}")
     if args.json:
         print(json.dumps(result, indent=2))
     return result

@@ -80,9 +80,11 @@ def _run(args: argparse.Namespace) -> int:
     final = result.evaluations[-1] if result.evaluations else None
     done = int(result.model.num_timesteps)
     extra = f" ({config.timesteps} requested; the last rollout completed)" if done != config.timesteps else ""
+    rl_seconds = result.seconds - result.imitation_seconds
     print(f"saved {result.path} ({result.path.stat().st_size / 1024:.0f} kB) after {done} env steps{extra} in "
           f"{result.seconds:.1f} s wall, {result.cpu_seconds:.1f} s CPU"
-          + (f" ({done / max(result.seconds, 1e-9):.0f} steps/s)" if done else ""))
+          + (f" (imitation {result.imitation_seconds:.1f} s, RL {rl_seconds:.1f} s)" if result.imitation else "")
+          + (f", {done / max(rl_seconds, 1e-9):.0f} RL steps/s" if done else ""))
     if final is not None:
         print("final evaluation: " + json.dumps({k: (round(v, 4) if isinstance(v, float) and math.isfinite(v)
                                                       else v) for k, v in final.items()}))

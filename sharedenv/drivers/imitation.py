@@ -58,7 +58,13 @@ from sharedenv.drivers.scripted import DriverParams, ScriptedDriver
 from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, delay_steps
 from sharedenv.validation import ConfigError, check_fields, ranged
 
-__all__ = ["ImitationParams", "Demonstrations", "collect", "action_weights", "clone", "fit_value", "pretrain"]
+__all__ = ["ADAM_FOREACH", "ImitationParams", "Demonstrations", "collect", "action_weights", "clone", "fit_value",
+           "pretrain"]
+
+ADAM_FOREACH: dict[str, Any] = {"foreach": True}
+"""Adam keyword arguments of every optimizer of the training code (cloning, value fit, PPO, SAC): the
+multi-tensor step, which on the CPU runs the one-tensor step's operations tensor by tensor (the same bits,
+tested in tests/drivers/test_imitation_collect.py) with one Python call per step instead of one per tensor."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,7 +148,7 @@ def _discounted(rewards: Sequence[float], gamma: float) -> np.ndarray:
 
 def collect(env: Any, drivers: Sequence[DriverParams], episodes: int, reaction_time: float, seed: int,
             round_: int = 0, learner: Any = None, gamma: float = 0.99, stream: int = 0,
-            undelayed: tuple[int, ...] = ()) -> Demonstrations:
+            undelayed: tuple[int, ...] = (), lanes: Sequence[Any] = ()) -> Demonstrations:
     """One round of labelled episodes on ``env`` (a raw sharedenv env, not wrapped).
 
     ``learner`` None: the scripted drivers drive (demonstrations). Otherwise ``learner.predict(percept)``
@@ -150,35 +156,104 @@ def collect(env: Any, drivers: Sequence[DriverParams], episodes: int, reaction_t
     default arm impedance (the one a surrogate drives in a study), whatever the demonstrator's own arm.
     ``stream`` > 0 gives another env (a validation situation) episode seeds of its own. ``undelayed``: percept
     entries not delayed by the reaction time (:class:`~sharedenv.drivers.wrappers.ObservationDelay`).
+
+    ``lanes``: further envs of the same scenario. With a learner that has ``predict_batch``, the episodes then
+    run in lock step on ``env`` and ``lanes`` (one episode per env; a finished env takes the next episode) and
+    the learner is asked once per step for all of them. The episodes, their seeds and their order in the result
+    are those of the one-env run; only the learner's batched forward pass may round differently (≈ 1e-6) from
+    its one-row passes, so the learner's trajectories are not bit-identical to the one-env run's.
     """
-    base = env.unwrapped
-    line = ObservationDelay(delay_steps(reaction_time, base.plant_config.rates.control_dt), undelayed)
+    jobs = [(di, ep) for di in range(len(drivers)) for ep in range(episodes)]
+    envs = [env, *lanes]
+    if learner is not None and len(envs) > 1 and hasattr(learner, "predict_batch"):
+        runs = _lock_step(envs, jobs, drivers, reaction_time, seed, round_, learner, stream, undelayed)
+    else:
+        runs = [_run_episode(_Episode(env, drivers[di], reaction_time, _episode_seed(seed, round_, di, ep, stream),
+                                      undelayed), learner) for di, ep in jobs]
     data = Demonstrations()
-    for di, params in enumerate(drivers):
-        for ep in range(episodes):
-            s = _episode_seed(seed, round_, di, ep, stream)
-            obs, _ = env.reset(seed=s)
-            expert = ScriptedDriver(dataclasses.replace(params, overtake_delay=0.0), action_mode=base.action_mode,
-                                    dt=base.plant_config.rates.control_dt, driver_input=base.driver_input,
-                                    overtake=base.episode_spec.truck_enabled)
-            expert.reset(s)
-            percept = line.reset(obs.astype(np.float32)) / OBS_SCALE
-            seen, labels, rewards = [], [], []
-            while True:
-                label, _ = expert.predict(obs, deterministic=True)
-                seen.append(percept)
-                labels.append(label)
-                action = label if learner is None else learner.predict(percept, deterministic=True)[0]
-                obs, reward, terminated, truncated, _ = env.step(np.asarray(action, np.float32))
-                rewards.append(float(reward))
-                percept = line.push(obs.astype(np.float32)) / OBS_SCALE
-                if terminated or truncated:
-                    break
-            data.obs.append(np.asarray(seen, np.float32))
-            data.actions.append(np.asarray(labels, np.float32).reshape(len(labels), -1))
-            data.returns.append(_discounted(rewards, gamma))
-            data.episodes += 1
+    for seen, labels, rewards in runs:
+        data.obs.append(np.asarray(seen, np.float32))
+        data.actions.append(np.asarray(labels, np.float32).reshape(len(labels), -1))
+        data.returns.append(_discounted(rewards, gamma))
+        data.episodes += 1
     return data
+
+
+class _Episode:
+    """One labelled episode in progress on ``env``: the scripted labeller, the percept line and the records."""
+
+    def __init__(self, env: Any, params: DriverParams, reaction_time: float, seed: int,
+                 undelayed: tuple[int, ...]) -> None:
+        base = env.unwrapped
+        self.env = env
+        self.line = ObservationDelay(delay_steps(reaction_time, base.plant_config.rates.control_dt), undelayed)
+        self.obs, _ = env.reset(seed=seed)
+        self.expert = ScriptedDriver(dataclasses.replace(params, overtake_delay=0.0), action_mode=base.action_mode,
+                                     dt=base.plant_config.rates.control_dt, driver_input=base.driver_input,
+                                     overtake=base.episode_spec.truck_enabled)
+        self.expert.reset(seed)
+        self.percept = self.line.reset(self.obs.astype(np.float32)) / OBS_SCALE
+        self.seen: list[np.ndarray] = []
+        self.labels: list[np.ndarray] = []
+        self.rewards: list[float] = []
+
+    def label(self) -> np.ndarray:
+        """Record the current percept and the scripted driver's action for it; return that action."""
+        label, _ = self.expert.predict(self.obs, deterministic=True)
+        self.seen.append(self.percept)
+        self.labels.append(label)
+        return label  # type: ignore[no-any-return]
+
+    def step(self, action: np.ndarray) -> bool:
+        """Apply ``action``; True when the episode has ended."""
+        self.obs, reward, terminated, truncated, _ = self.env.step(np.asarray(action, np.float32))
+        self.rewards.append(float(reward))
+        self.percept = self.line.push(self.obs.astype(np.float32)) / OBS_SCALE
+        return bool(terminated or truncated)
+
+    def records(self) -> tuple[list[np.ndarray], list[np.ndarray], list[float]]:
+        return self.seen, self.labels, self.rewards
+
+
+def _run_episode(episode: _Episode, learner: Any) -> tuple[list[np.ndarray], list[np.ndarray], list[float]]:
+    """Drive one episode to its end: the scripted driver (``learner`` None) or the learner."""
+    while True:
+        label = episode.label()
+        action = label if learner is None else learner.predict(episode.percept, deterministic=True)[0]
+        if episode.step(action):
+            return episode.records()
+
+
+def _lock_step(envs: Sequence[Any], jobs: list[tuple[int, int]], drivers: Sequence[DriverParams],
+               reaction_time: float, seed: int, round_: int, learner: Any, stream: int,
+               undelayed: tuple[int, ...]) -> list[tuple[list[np.ndarray], list[np.ndarray], list[float]]]:
+    """The learner's episodes ``jobs`` (driver, episode) on all ``envs`` at once (see :func:`collect`)."""
+    pending = iter(range(len(jobs)))
+    done: dict[int, tuple[list[np.ndarray], list[np.ndarray], list[float]]] = {}
+
+    def start(env: Any) -> tuple[int, _Episode] | None:
+        j = next(pending, None)
+        if j is None:
+            return None
+        di, ep = jobs[j]
+        return j, _Episode(env, drivers[di], reaction_time, _episode_seed(seed, round_, di, ep, stream), undelayed)
+
+    running = [r for r in (start(env) for env in envs) if r is not None]
+    while running:
+        for _, episode in running:
+            episode.label()
+        actions = learner.predict_batch(np.stack([episode.percept for _, episode in running]))
+        still = []
+        for (j, episode), action in zip(running, actions, strict=True):
+            if not episode.step(action):
+                still.append((j, episode))
+                continue
+            done[j] = episode.records()
+            nxt = start(episode.env)
+            if nxt is not None:
+                still.append(nxt)
+        running = still
+    return [done[j] for j in range(len(jobs))]
 
 
 def _mean_action(policy: Any, obs: Any) -> Any:
@@ -236,7 +311,8 @@ def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator:
     modules = [policy.mlp_extractor, policy.action_net] if hasattr(policy, "mlp_extractor") else [
         policy.actor.latent_pi, policy.actor.mu]
     weights = [p for m in modules for p in m.parameters()]
-    opt = torch.optim.Adam(weights, lr=params.learning_rate, weight_decay=params.weight_decay)
+    opt = torch.optim.Adam(weights, lr=params.learning_rate, weight_decay=params.weight_decay,
+                           **ADAM_FOREACH)
     return _minimise(opt, lambda idx: torch.mean(weight * (_mean_action(policy, obs[idx]) - act[idx]) ** 2),
                      len(obs), params.epochs, params.batch_size, generator)
 
@@ -248,30 +324,53 @@ def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, genera
     obs = torch.as_tensor(np.concatenate(data.obs).astype(np.float32))
     ret = torch.as_tensor(np.concatenate(data.returns).astype(np.float32))
     weights = list(policy.mlp_extractor.value_net.parameters()) + list(policy.value_net.parameters())
-    opt = torch.optim.Adam(weights, lr=params.learning_rate)
+    opt = torch.optim.Adam(weights, lr=params.learning_rate, **ADAM_FOREACH)
     return _minimise(opt, lambda idx: torch.mean((policy.predict_values(obs[idx]).reshape(-1) - ret[idx]) ** 2),
                      len(obs), params.value_epochs, params.batch_size, generator)
 
 
 class _Percept:
-    """The policy as a learner of :func:`collect` (it is given the scaled, delayed percept)."""
+    """The policy as a learner of :func:`collect` (it is given the scaled, delayed percept).
+
+    A PPO policy is evaluated as its Gaussian mean clipped to the action space, which is what its
+    ``predict(deterministic=True)`` returns bit for bit, without SB3's per-call preprocessing (≈ 2.5× cheaper
+    per step); other policies go through ``predict``."""
 
     def __init__(self, policy: Any) -> None:
         self.policy = policy
+        space = policy.action_space
+        self._direct = hasattr(policy, "mlp_extractor") and not policy.squash_output
+        self._low, self._high = space.low, space.high
+        self._shape = space.shape
 
     def predict(self, percept: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
-        action, _ = self.policy.predict(percept, deterministic=deterministic)
-        return np.asarray(action, np.float32), None
+        if not (self._direct and deterministic):
+            action, _ = self.policy.predict(percept, deterministic=deterministic)
+            return np.asarray(action, np.float32), None
+        return self.predict_batch(percept.reshape(1, -1))[0], None
+
+    def predict_batch(self, percepts: np.ndarray) -> np.ndarray:
+        """Deterministic actions (k, action dims) for the percepts (k, observation dims)."""
+        if not self._direct:
+            action, _ = self.policy.predict(percepts, deterministic=True)
+            return np.asarray(action, np.float32).reshape(len(percepts), *self._shape)
+        import torch
+
+        with torch.no_grad():
+            mean = _mean_action(self.policy, torch.as_tensor(percepts)).numpy()
+        return np.clip(mean.reshape(len(percepts), *self._shape), self._low, self._high)
 
 
 def pretrain(policy: Any, env: Any, drivers: Sequence[DriverParams], params: ImitationParams,
              reaction_time: float, seed: int, situation_envs: Sequence[Any] = (),
-             undelayed: tuple[int, ...] = ()) -> dict[str, Any]:
+             undelayed: tuple[int, ...] = (), lanes: Sequence[Sequence[Any]] = ()) -> dict[str, Any]:
     """Demonstrations, cloning, DAgger rounds and the value pre-fit (module docstring) on ``policy`` in place.
 
     ``situation_envs``: raw envs of further situations (``params.situations``) where every round also drives
-    ``params.situation_episodes`` episodes per driver. Returns a summary per round (episodes, samples, cloning
-    loss, the learner's mean return in the training env) for the metadata.
+    ``params.situation_episodes`` episodes per driver. ``lanes``: for ``env`` and each situation env in turn,
+    further envs of its scenario on which the DAgger rounds run their episodes in lock step (:func:`collect`).
+    Returns a summary per round (episodes, samples, cloning loss, the learner's mean return in the training
+    env) for the metadata.
     """
     import torch
 
@@ -280,12 +379,16 @@ def pretrain(policy: Any, env: Any, drivers: Sequence[DriverParams], params: Imi
     def one_round(r: int, learner: Any) -> tuple[Demonstrations, Demonstrations]:
         """(the training env's episodes, all episodes of the round)."""
         kw = {"learner": learner, "gamma": params.gamma, "undelayed": undelayed}
-        main = collect(env, drivers, params.episodes, reaction_time, seed, r, **kw)
+        main = collect(env, drivers, params.episodes, reaction_time, seed, r, lanes=lane_of(0), **kw)
         out = Demonstrations()
         out.extend(main)
         for k, extra in enumerate(situation_envs, start=1):
-            out.extend(collect(extra, drivers, params.situation_episodes, reaction_time, seed, r, stream=k, **kw))
+            out.extend(collect(extra, drivers, params.situation_episodes, reaction_time, seed, r, stream=k,
+                               lanes=lane_of(k), **kw))
         return main, out
+
+    def lane_of(k: int) -> Sequence[Any]:
+        return lanes[k] if k < len(lanes) else ()
 
     policy.set_training_mode(True)
     last, data = one_round(0, None)

@@ -43,7 +43,7 @@ from sharedenv.config import (
     from_mapping,
     load_toml,
 )
-from sharedenv.drivers.imitation import ImitationParams, pretrain
+from sharedenv.drivers.imitation import ADAM_FOREACH, ImitationParams, pretrain
 from sharedenv.drivers.scripted import DriverParams
 from sharedenv.drivers.wrappers import OBS_SCALE, PROPRIOCEPTIVE, ReactionDelay, ScaledObservation
 from sharedenv.envs.shared_control import RewardConfig
@@ -238,6 +238,8 @@ class TrainResult:
     machine a steadier measure than the wall time."""
     imitation: dict[str, Any] | None = None
     """The imitation pre-training summary (:func:`sharedenv.drivers.imitation.pretrain`), None without it."""
+    imitation_seconds: float = 0.0
+    """Wall time of the imitation pre-training alone [s] (0 without it); the rest of ``seconds`` is RL."""
 
 
 # ------------------------------------------------------------------------------------------------ config
@@ -322,13 +324,15 @@ def build_model(config: TrainConfig, env: Any) -> Any:
                    n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
                    ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm,
                    policy_kwargs={"net_arch": {"pi": list(p.net_arch), "vf": list(p.net_arch)},
-                                  "log_std_init": p.log_std_init},
+                                  "log_std_init": p.log_std_init,
+                                  "optimizer_kwargs": {"eps": 1e-5, **ADAM_FOREACH}},  # eps: SB3's PPO default
                    seed=config.seed, device="cpu", verbose=0)
     s = config.sac
     return SAC("MlpPolicy", env, learning_rate=s.learning_rate, buffer_size=s.buffer_size,
                learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
                train_freq=s.train_freq, gradient_steps=s.gradient_steps, ent_coef=f"auto_{s.ent_coef_init}",
-               policy_kwargs={"net_arch": list(s.net_arch)}, seed=config.seed, device="cpu", verbose=0)
+               policy_kwargs={"net_arch": list(s.net_arch), "optimizer_kwargs": dict(ADAM_FOREACH)},
+               seed=config.seed, device="cpu", verbose=0)
 
 
 # ------------------------------------------------------------------------------------------------ evaluation
@@ -461,7 +465,8 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
         model = build_model(config, venv)
         t0, c0 = time.perf_counter(), time.process_time()
         if config.imitation.population:
-            imitation = _pretrain(model, config, scenario)
+            imitation = _pretrain(model, config, scenario, config.n_envs if vec == "native" else 1)
+        t_rl = time.perf_counter()
         if config.timesteps > 0:
             model.learn(total_timesteps=config.timesteps,
                         callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
@@ -471,21 +476,26 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
     finally:
         venv.close()
     result = TrainResult(model=model, config=config, seconds=seconds, evaluations=evaluations,
-                         imitation=imitation, cpu_seconds=cpu)
+                         imitation=imitation, cpu_seconds=cpu, imitation_seconds=t_rl - t0)
     if out is not None:
         result.path = save(result, out, command=command)
     return result
 
 
-def _pretrain(model: Any, config: TrainConfig, scenario: ScenarioConfig) -> dict[str, Any]:
-    """Imitation pre-training of ``model.policy`` on the raw training env (:func:`pretrain`)."""
-    envs = [make_raw_env(config, scenario)] + [make_raw_env(config, s) for s in config.situation_scenarios()]
+def _pretrain(model: Any, config: TrainConfig, scenario: ScenarioConfig, lanes: int = 1) -> dict[str, Any]:
+    """Imitation pre-training of ``model.policy`` on raw training envs (:func:`pretrain`); ``lanes`` > 1 envs per
+    scenario run the DAgger rounds' episodes in lock step with one batched policy call per step (the native
+    vector env's training: ``--vec native``)."""
+    scenarios = [scenario, *config.situation_scenarios()]
+    envs = [[make_raw_env(config, s) for _ in range(lanes)] for s in scenarios]
     try:
-        return pretrain(model.policy, envs[0], config.demonstrators(), config.imitation, config.reaction_time,
-                        config.seed, situation_envs=envs[1:], undelayed=config.undelayed())
+        return pretrain(model.policy, envs[0][0], config.demonstrators(), config.imitation, config.reaction_time,
+                        config.seed, situation_envs=[e[0] for e in envs[1:]], undelayed=config.undelayed(),
+                        lanes=[e[1:] for e in envs])
     finally:
-        for env in envs:
-            env.close()
+        for group in envs:
+            for env in group:
+                env.close()
 
 
 def policy_spec(config: TrainConfig) -> dict[str, Any]:
@@ -509,6 +519,7 @@ def metadata(result: TrainResult, command: str | None = None) -> dict[str, Any]:
         "undelayed": [int(i) for i in cfg.undelayed()], "control_dt": 0.05,
         "obs_scale": [float(x) for x in OBS_SCALE], "seed": cfg.seed, "timesteps": cfg.timesteps,
         "n_envs": cfg.n_envs, "train_seconds": round(result.seconds, 1),
+        "imitation_seconds": round(result.imitation_seconds, 1),
         "train_cpu_seconds": round(result.cpu_seconds, 1), "command": command,
         "final_evaluation": result.evaluations[-1] if result.evaluations else None,
     }

@@ -49,7 +49,15 @@ from sharedenv.control.arbitration import Arbitration, make_arbitration
 from sharedenv.control.arbitration.learned import action_size
 from sharedenv.control.learned_io import save_learned
 from sharedenv.drivers.arbitration import TRAIN_POPULATION, make_arbitration_env
-from sharedenv.drivers.imitation import Demonstrations, ImitationParams, _discounted, _episode_seed, clone, fit_value
+from sharedenv.drivers.imitation import (
+    ADAM_FOREACH,
+    Demonstrations,
+    ImitationParams,
+    _discounted,
+    _episode_seed,
+    clone,
+    fit_value,
+)
 from sharedenv.drivers.train import PpoParams, _set_determinism
 from sharedenv.envs.arbitration_env import ArbitrationEnv, load_reward
 from sharedenv.validation import ConfigError, check_fields, one_of, ranged
@@ -219,7 +227,8 @@ def train_arbitration(config: ArbitrationTrainConfig, out: str | Path | None = N
                 n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
                 ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm,
                 policy_kwargs={"net_arch": {"pi": list(p.net_arch), "vf": list(p.net_arch)},
-                               "log_std_init": p.log_std_init},
+                               "log_std_init": p.log_std_init,
+                               "optimizer_kwargs": {"eps": 1e-5, **ADAM_FOREACH}},   # eps: SB3's PPO default
                 seed=config.seed, device="cpu", verbose=0)
     eval_env = _env(config)
     seeds = list(range(config.eval_seed, config.eval_seed + config.eval_episodes))

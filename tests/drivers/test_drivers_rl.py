@@ -259,17 +259,29 @@ def test_cli_progress_bar_ends_at_the_requested_steps(tmp_path: Path, capsys: py
 
 
 @pytest.mark.slow
-def test_short_training_improves_mean_return_over_untrained() -> None:
+def test_short_ppo_training_learns_to_correct_a_policy_that_steers_off_the_road() -> None:
+    """RL alone (no imitation) learns: a policy whose steering mean is biased (+0.3) leaves the road after 46
+    steps in every evaluation episode; 6144 PPO steps keep the car on the road ≥ 1.5× longer (seeds 1-5 gave
+    1.7-3.9× on the development machine) without a worse return. A comparison with an untrained policy of
+    small random weights was fragile: those drive almost straight, and 6144 steps moved their return by ±20
+    depending on the CPU's rounding."""
+    import torch
+
     cfg = load_config(use_case="corrective", algo="ppo", overrides={
         "timesteps": 6144, "eval_every": 0, "seed": 1, "scenario_overrides": {"duration": 10.0},
         "imitation": {"population": ""}, "action_mode": "angle",
         "ppo": {"n_steps": 512, "learning_rate": 1e-3, "n_epochs": 10, "clip_range": 0.2, "log_std_init": -1.0}})
     from sharedenv.drivers.train import build_model, make_env
 
-    env = make_env(cfg)
-    untrained = evaluate(build_model(cfg, env), cfg, episodes=6, first_seed=500)
-    trained = evaluate(train(cfg).model, cfg, episodes=6, first_seed=500)
-    assert trained["mean_return"] > untrained["mean_return"] + 1.0, (untrained, trained)
+    model = build_model(cfg, make_env(cfg))
+    with torch.no_grad():
+        model.policy.action_net.bias.fill_(0.3)
+    before = evaluate(model, cfg, episodes=6, first_seed=500)
+    model.learn(total_timesteps=cfg.timesteps)
+    after = evaluate(model, cfg, episodes=6, first_seed=500)
+    assert before["road_departure_rate"] == 1.0 and before["mean_length"] < 60, before
+    assert after["mean_length"] >= 1.5 * before["mean_length"], (before, after)
+    assert after["mean_return"] >= before["mean_return"] - 1.0, (before, after)
 
 
 # ------------------------------------------------------------------------------------------------ shipped
