@@ -119,12 +119,14 @@ from sharedenv.observation import (
     CURVATURE_NEAR,
     E_PSI,
     E_Y,
+    N_EGO,
+    N_VEHICLE_SLOTS,
+    SLOT_SIZE,
     SPEED,
     STEERING_ANGLE,
     STEERING_RATE,
     TORQUE_FELT,
     VISIBILITY,
-    vehicles,
 )
 from sharedenv.validation import check_fields, check_name, check_range, positive, ranged
 
@@ -413,7 +415,7 @@ class ScriptedDriver(BaseDriver):
         self._x = 0.0
         self._yield = 0.0
         self._remnant = 0.0
-        self._buffer: deque[np.ndarray] = deque(maxlen=self._delay_steps + 1)
+        self._buffer: deque[list[float]] = deque(maxlen=self._delay_steps + 1)
         self.stiffness = p.arm.K_arm
         self.risk = 0.0
         self.pedal = 0.0
@@ -431,9 +433,11 @@ class ScriptedDriver(BaseDriver):
 
     # ------------------------------------------------------------------ policy
     def act(self, obs: np.ndarray, deterministic: bool) -> float | tuple[float, float]:
+        o = obs.tolist()        # plain floats (the same values): cheaper arithmetic than numpy scalars
+        seen = _present(o)
         t = self.step_index * self.dt
-        self._tactical(obs, t)
-        self._buffer.append(obs)
+        self._tactical(o, seen, t)
+        self._buffer.append(o)
         theta_plan = self._steer(self._buffer[0], t)
         p = self.params
         if p.remnant_std > 0.0:
@@ -441,12 +445,12 @@ class ScriptedDriver(BaseDriver):
             self._remnant = a * self._remnant + math.sqrt(1.0 - a * a) * p.remnant_std * float(
                 self._rng_remnant.standard_normal())
             theta_plan += self._remnant
-        theta = float(obs[STEERING_ANGLE])
-        self._update_stiffness(obs, theta_plan)
-        theta_target = theta_plan + self._hold(obs, theta_plan)
+        theta = o[STEERING_ANGLE]
+        self._update_stiffness(o, seen, theta_plan)
+        theta_target = theta_plan + self._hold(o, theta_plan)
         if p.noise_std > 0.0 and not deterministic:
             theta_target += float(self._rng.normal(0.0, p.noise_std))
-        self.pedal = self._pedal(obs)
+        self.pedal = self._pedal(o, seen)
         self.step_index += 1
         arm = p.arm
         if self._steer_mode == "angle":
@@ -455,28 +459,28 @@ class ScriptedDriver(BaseDriver):
                 theta_star = theta + (self.stiffness / arm.K_arm) * (theta_target - theta)
             steer = theta_star / self.driver_input.angle_max
         else:
-            torque = self.stiffness * (theta_target - theta) - arm.B_arm * float(obs[STEERING_RATE])
+            torque = self.stiffness * (theta_target - theta) - arm.B_arm * o[STEERING_RATE]
             torque = min(max(torque, -arm.torque_max), arm.torque_max)
             steer = torque / self.driver_input.torque_max
         if self.action_dim == 2:
             return steer, self.pedal
         return steer
 
-    def _steer(self, obs: np.ndarray, t: float) -> float:
+    def _steer(self, obs: list[float], t: float) -> float:
         """Planned wheel angle θ_plan = curvature feedforward + two-point preview feedback [rad]."""
         p = self.params
-        v = max(float(obs[SPEED]), 1.0)
+        v = max(obs[SPEED], 1.0)
         d_near = p.near_distance
-        d_far = max(min(p.far_time * v, float(obs[VISIBILITY])), 20.0, 1.5 * d_near)
-        e_y, e_psi = float(obs[E_Y]), float(obs[E_PSI])
+        d_far = max(min(p.far_time * v, obs[VISIBILITY]), 20.0, 1.5 * d_near)
+        e_y, e_psi = obs[E_Y], obs[E_PSI]
         # lane-frame angles to the planned path (the curve is handled by the feedforward below)
         th_near = math.atan2(self._plan(t + d_near / v) - e_y, d_near) - e_psi
         th_far = math.atan2(self._plan(t + d_far / v) - e_y, d_far) - e_psi
         veh = self.vehicle
-        feedforward = p.ff_gain * veh.kr * (veh.wheelbase + veh.understeer_gradient * v * v) * float(
-            obs[CURVATURE_NEAR])
+        feedforward = p.ff_gain * veh.kr * (veh.wheelbase + veh.understeer_gradient * v * v) * obs[
+            CURVATURE_NEAR]
         if self._theta_fb is None:  # first step: start from the wheel's current angle, no jump
-            self._theta_fb = float(obs[STEERING_ANGLE]) - feedforward
+            self._theta_fb = obs[STEERING_ANGLE] - feedforward
             self._prev_angles = (th_near, th_far)
         pn, pf = self._prev_angles
         sat = min(max(th_near, -_NEAR_SAT), _NEAR_SAT)
@@ -486,40 +490,39 @@ class ScriptedDriver(BaseDriver):
         self._prev_angles = (th_near, th_far)
         return min(max(feedforward + self._theta_fb, -limit), limit)
 
-    def _update_stiffness(self, obs: np.ndarray, theta_plan: float) -> None:
+    def _update_stiffness(self, obs: list[float], seen: list[list[float]], theta_plan: float) -> None:
         """Co-contraction: K_d → K_arm·(1 + g_T·(1 − c)·|T_conflict| + g_r·r) ≤ stiffness_max (module
         docstring)."""
         p = self.params
         k0 = p.arm.K_arm
         if p.stiffness_torque_gain == 0.0 and p.stiffness_risk_gain == 0.0:
-            self.risk = self._perceived_risk(obs) if self.phase != "keep" else 0.0
+            self.risk = self._perceived_risk(obs, seen) if self.phase != "keep" else 0.0
             return
-        felt = float(obs[TORQUE_FELT])
-        error = theta_plan - float(obs[STEERING_ANGLE])
+        felt = obs[TORQUE_FELT]
+        error = theta_plan - obs[STEERING_ANGLE]
         conflict = abs(felt) if felt * error < 0.0 else 0.0
-        self.risk = self._perceived_risk(obs)
+        self.risk = self._perceived_risk(obs, seen)
         resist = 1.0 - p.compliance       # a compliant driver gives way instead of bracing against the torque
         target = k0 * (1.0 + p.stiffness_torque_gain * resist * conflict + p.stiffness_risk_gain * self.risk)
         target = min(max(target, k0), max(p.stiffness_max, k0))
         tau = STIFFEN_TIME if target > self.stiffness else RELAX_TIME
         self.stiffness += (target - self.stiffness) * min(self.dt / tau, 1.0)
 
-    def _perceived_risk(self, obs: np.ndarray) -> float:
+    def _perceived_risk(self, obs: list[float], seen: list[list[float]]) -> float:
         """r = 1 − t_meet/RISK_HORIZON for the most imminent visible threat (clipped to [0, 1]): an oncoming
         vehicle while the ego is out of its lane, or an invader of the ego's path."""
-        v = float(obs[SPEED])
-        e_y = float(obs[E_Y])
-        slots = vehicles(obs)
+        v = obs[SPEED]
+        e_y = obs[E_Y]
         t_min = math.inf
         if e_y > 0.5 * LANE_WIDTH - _EGO_WIDTH / 2:
-            for row in _oncoming(slots, v):
+            for row in _oncoming(seen, v):
                 t_min = min(t_min, row[1] / max(-row[3], 1.0))
-        threat = _invader(slots, v, e_y)
+        threat = _invader(seen, v, e_y)
         if threat is not None:
             t_min = min(t_min, max(threat[1], 0.0) / max(-threat[3], 1.0))
         return min(max(1.0 - t_min / RISK_HORIZON, 0.0), 1.0) if t_min < math.inf else 0.0
 
-    def _hold(self, obs: np.ndarray, theta_plan: float) -> float:
+    def _hold(self, obs: list[float], theta_plan: float) -> float:
         """Offset of the arm's target angle from the planned wheel angle θ_plan [rad].
 
         Two parts: a proprioceptive integrator x that makes the arm push until the wheel is where the driver
@@ -529,13 +532,13 @@ class ScriptedDriver(BaseDriver):
         by the fraction c_eff; c_eff = compliance × the felt-torque ramp × the off-plan fade).
         """
         p = self.params
-        theta = float(obs[STEERING_ANGLE])
-        felt = float(obs[TORQUE_FELT])
+        theta = obs[STEERING_ANGLE]
+        felt = obs[TORQUE_FELT]
         error = theta_plan - theta
         opposing = abs(felt) > p.torque_deadband and felt * error < 0.0
         c = 0.0
         if opposing:
-            off_plan = abs(float(obs[E_Y]) - self.lateral_target)
+            off_plan = abs(obs[E_Y] - self.lateral_target)
             span = p.yield_torque - p.torque_deadband
             ramp = 1.0 if span <= 0.0 else min((abs(felt) - p.torque_deadband) / span, 1.0)
             c = p.compliance * ramp * max(0.0, 1.0 - off_plan / p.yield_tolerance)
@@ -552,19 +555,18 @@ class ScriptedDriver(BaseDriver):
         p = self.params
         return p.sight_speed_factor * sight_speed(visibility, p.reaction_time)
 
-    def _pedal(self, obs: np.ndarray) -> float:
+    def _pedal(self, obs: list[float], seen: list[list[float]]) -> float:
         """The pedal p ∈ [-1, 1] for this step (0: the ACC drives), from the longitudinal mode."""
         p = self.params
         di = self.driver_input
-        v = float(obs[SPEED])
-        slots = vehicles(obs)
-        lead = _lead(slots, v)
+        v = obs[SPEED]
+        lead = _lead(seen, v)
         mode = self._long
         if mode == "kickdown":
             v_lead = v + lead[3] if lead is not None else v
             v_target = v_lead + p.passing_speed_gain
             if not self._committed:
-                v_target = min(v_target, max(self.speed_cap(float(obs[VISIBILITY])), v_lead + 1.0))
+                v_target = min(v_target, max(self.speed_cap(obs[VISIBILITY]), v_lead + 1.0))
             a = p.kickdown_accel if self._committed else min(max(_SPEED_GAIN * (v_target - v), 0.0),
                                                               p.kickdown_accel)
             return min(a / di.pedal_accel_max, 1.0)
@@ -573,13 +575,13 @@ class ScriptedDriver(BaseDriver):
             # time gap of at least _DROPBACK_HEADWAY
             settled = lead is None or (lead[1] - 0.5 * (lead[5] + _EGO_LENGTH) >= _DROPBACK_HEADWAY * (v + lead[3])
                                        and lead[3] >= 0.0)
-            if settled or float(obs[E_Y]) < 0.5:
+            if settled or obs[E_Y] < 0.5:
                 self._long = "acc"
                 return 0.0
             return -min(p.abort_decel / di.pedal_decel_max, 1.0)
         if mode == "brake":
             return -min(p.evade_decel / di.pedal_decel_max, 1.0)
-        cap = self.speed_cap(float(obs[VISIBILITY]))
+        cap = self.speed_cap(obs[VISIBILITY])
         if mode == "cap":
             if v < cap + 0.3:
                 self._long = "acc"
@@ -590,23 +592,23 @@ class ScriptedDriver(BaseDriver):
         return 0.0
 
     # ------------------------------------------------------------------ tactical layer
-    def _tactical(self, obs: np.ndarray, t: float) -> None:
+    def _tactical(self, obs: list[float], seen: list[list[float]], t: float) -> None:
         p = self.params
         k = self.step_index
         if self._pending is not None and k >= self._pending[0]:
             kind = self._pending[1]
             self._pending = None
-            self._execute(kind, t, obs)
-        v = float(obs[SPEED])
-        e_y = float(obs[E_Y])
-        slots = vehicles(obs)
+            self._execute(kind, t, obs, seen)
+        v = obs[SPEED]
+        e_y = obs[E_Y]
+        slots = seen
         lead = _lead(slots, v)
         if self.phase == "keep" and self._pending is None:
             threat = _invader(slots, v, e_y)
             if threat is not None:
                 self._decide("evade", "perceive_invasion")
                 return
-            wanted = min(p.desired_speed, self.speed_cap(float(obs[VISIBILITY])))
+            wanted = min(p.desired_speed, self.speed_cap(obs[VISIBILITY]))
             if (self.overtake_enabled and k >= self._next_overtake_step and t >= p.overtake_delay
                     and lead is not None
                     and 0.0 < lead[1] <= p.overtake_distance
@@ -650,13 +652,13 @@ class ScriptedDriver(BaseDriver):
         1 ("unexpected but common", Green 2000) once the driver has met an invasion before."""
         return self.params.surprise_factor if self.exposure == 0 else 1.0
 
-    def _execute(self, kind: str, t: float, obs: np.ndarray) -> None:
+    def _execute(self, kind: str, t: float, obs: list[float], seen: list[list[float]]) -> None:
         p = self.params
         if kind == "abort":
             if self.phase != "overtake":     # passed meanwhile: nothing to abort
                 return
-            v = float(obs[SPEED])
-            lead = _lead(vehicles(obs), v)
+            v = obs[SPEED]
+            lead = _lead(seen, v)
             if lead is not None and self._completion_faster(v, lead):
                 self._committed = True          # beyond the critical position: complete the pass
                 self.events.append((self.step_index, "complete"))
@@ -677,7 +679,7 @@ class ScriptedDriver(BaseDriver):
             self._evade_target = min(max(target, -3.0), -0.3)
             self._plan = _Plan(t, self._plan(t), self._evade_target, p.evade_duration)
 
-    def _completion_faster(self, v: float, lead: np.ndarray) -> bool:
+    def _completion_faster(self, v: float, lead: list[float]) -> bool:
         """The critical position (Glennon 1988): True if completing the pass at full kick-down takes less time
         than dropping back behind the lead at abort_decel (lateral times equal, so only the longitudinal
         parts are compared). Only in the "+pedal" modes, where the driver controls the speed."""
@@ -697,7 +699,7 @@ class ScriptedDriver(BaseDriver):
         t_pass = 0.0 if r >= r_pass else (-dv + math.sqrt(dv * dv + 2.0 * a_f * (r_pass - r))) / a_f
         return t_pass < t_back
 
-    def _gap_accepted(self, obs: np.ndarray, slots: np.ndarray, v: float) -> bool:
+    def _gap_accepted(self, obs: list[float], slots: list[list[float]], v: float) -> bool:
         """Passing gap acceptance (module docstring): against a visible oncoming vehicle the critical gap,
         with none in sight the sight-limited rule. Logged in ``gap_log``."""
         p = self.params
@@ -706,14 +708,14 @@ class ScriptedDriver(BaseDriver):
             gap = min(row[1] / max(-row[3], 1.0) for row in visible)
             accepted = gap >= max(self._critical_gap, p.gap_acceptance)
         else:
-            gap = float(obs[VISIBILITY]) / max(v + p.desired_speed, 1.0)
+            gap = obs[VISIBILITY] / max(v + p.desired_speed, 1.0)
             accepted = gap >= p.gap_acceptance
         if not self.gap_log or self.gap_log[-1][2] != bool(visible) or accepted or (
                 self.step_index - self.gap_log[-1][0]) * self.dt >= 1.0:
             self.gap_log.append((self.step_index, float(gap), bool(visible), bool(accepted)))
         return accepted
 
-    def _overtake_unsafe(self, slots: np.ndarray, v: float, lead: np.ndarray) -> bool:
+    def _overtake_unsafe(self, slots: list[list[float]], v: float, lead: list[float]) -> bool:
         """Time to meet the nearest visible oncoming vehicle < time to complete the overtake + safety
         margin."""
         p = self.params
@@ -727,28 +729,33 @@ class ScriptedDriver(BaseDriver):
 
 
 # ---------------------------------------------------------------------- perception helpers (observation only)
-def _present(slots: np.ndarray) -> list[np.ndarray]:
-    return [row for row in slots if row[0] > 0.5]
+# ``seen``: the present vehicle slots of one observation (:func:`_present`), each [present, ds, l, dv, vl, length].
+_SLOT_STARTS = range(N_EGO, N_EGO + N_VEHICLE_SLOTS * SLOT_SIZE, SLOT_SIZE)
 
 
-def _lead(slots: np.ndarray, v: float) -> np.ndarray | None:
+def _present(obs: list[float]) -> list[list[float]]:
+    """The vehicle slots of the observation ``obs`` (as plain floats) whose presence flag is set."""
+    return [row for row in (obs[i:i + SLOT_SIZE] for i in _SLOT_STARTS) if row[0] > 0.5]
+
+
+def _lead(seen: list[list[float]], v: float) -> list[float] | None:
     """Nearest same-direction vehicle in the right lane (ahead or being passed), or None."""
-    rows = [r for r in _present(slots) if r[3] > -v and abs(r[2]) < LANE_WIDTH / 2 and r[1] > -60.0]
+    rows = [r for r in seen if r[3] > -v and abs(r[2]) < LANE_WIDTH / 2 and r[1] > -60.0]
     return min(rows, key=lambda r: r[1] if r[1] >= 0 else 1e3 - r[1]) if rows else None
 
 
-def _oncoming(slots: np.ndarray, v: float) -> list[np.ndarray]:
+def _oncoming(seen: list[list[float]], v: float) -> list[list[float]]:
     """Visible vehicles ahead that drive against the ego's direction."""
-    return [r for r in _present(slots) if r[3] < -v - 1.0 and r[1] > 0.0]
+    return [r for r in seen if r[3] < -v - 1.0 and r[1] > 0.0]
 
 
-def _invader(slots: np.ndarray, v: float, e_y: float, margin: float = 0.3) -> np.ndarray | None:
+def _invader(seen: list[list[float]], v: float, e_y: float, margin: float = 0.3) -> list[float] | None:
     """A vehicle ahead whose lateral position when the ego reaches it would overlap the ego's path.
 
     Only oncoming vehicles count (like the invading motorcycle); an oncoming vehicle keeping to its own lane
     is not an invader, one drifting toward the ego's lateral position is.
     """
-    for r in _present(slots):
+    for r in seen:
         ds, lat, dv, vl, length = r[1], r[2], r[3], r[4], r[5]
         if ds <= -(length / 2 + _EGO_LENGTH / 2):
             continue

@@ -46,6 +46,10 @@ def cluster():
     saved = os.environ.pop("RAY_ADDRESS", None)
     temp = tempfile.mkdtemp(prefix="se_rc_")  # short: Ray's socket paths have a length limit
     with pytest.MonkeyPatch.context() as mp:
+        # cluster_utils writes the head's address to <RAY_TMPDIR>/ray/ray_current_cluster whatever temp_dir is,
+        # and fails where that folder does not exist yet (a fresh machine): keep it inside this test's folder
+        mp.setenv("RAY_TMPDIR", temp)
+        os.makedirs(os.path.join(temp, "ray"), exist_ok=True)
         # ray.init resolves a loopback address to this host's outward one (services.resolve_ip_for_localhost),
         # on which a loopback-only GCS does not listen; with the flag behind RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER
         # off (read by this driver only, after ray is imported) the loopback address stays as it is
