@@ -103,6 +103,14 @@ def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     return (out / "kpis.json").read_bytes()
 
 
+def _default_sigint() -> None:
+    """In the study's process before it starts: Ctrl-C at its default, unblocked, whatever this test process
+    passes on (an ignored or blocked SIGINT is inherited through fork and exec; once, in a full-suite run, the
+    interrupted study ran to its end)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("workers", "after"), [(1, 4), (2, 6)])
 def test_study_interrupted_by_sigint_leaves_valid_files_and_resumes(tmp_path: Path, workers: int, after: int,
@@ -110,7 +118,7 @@ def test_study_interrupted_by_sigint_leaves_valid_files_and_resumes(tmp_path: Pa
     out = tmp_path / "study"
     proc = subprocess.Popen([sys.executable, "-m", "sharedenv.cli", *STUDY, "--workers", str(workers),
                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=REPO, start_new_session=True)
+                            cwd=REPO, start_new_session=True, preexec_fn=_default_sigint)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
         if len(list(out.glob("episodes/*/*.json"))) >= after:
