@@ -480,6 +480,33 @@ def test_one_call_c_solve_and_batch_equal_the_python_path_bit_for_bit(cfg):
     assert fused.failures > 0                 # the refused inputs took the fallback in both paths
 
 
+@pytest.mark.parametrize("cfg", [CORRECTIVE_NMPC, EVASIVE_NMPC], ids=["corrective", "evasive"])
+def test_qp_build_output_is_only_read_by_daqp_and_its_constant_part_holds(cfg):
+    """The QP build leaves the output's constant entries to the library's init entry (written once per buffer):
+    sound because DAQP never writes the buffer it is given (it copies M before scaling it). Over a sequence of
+    solves, DAQP leaves every bit of the output as it was, and a buffer solved on many times gives the same bits
+    as a fresh one."""
+    solver = SharedSteeringNMPC(cfg)
+    if solver.backend != "compiled":
+        pytest.skip("no compiled backend on this machine")
+    kernel, L = solver._cfun, solver._L
+    rng = np.random.default_rng(7)
+    solved: list[tuple[np.ndarray, np.ndarray]] = []
+    for _ in range(40):
+        solver._pack(*_random_problem(rng, cfg))
+        solver._p[L.p_u] = rng.normal(0.0, 2.0, cfg.N)
+        if kernel() != 0:
+            continue
+        before = kernel.out.copy()
+        solver._daqp()
+        assert np.array_equal(kernel.out.view(np.int64), before.view(np.int64))
+        solved.append((kernel.inp.copy(), before))
+    assert len(solved) > 30
+    p, out = solved[-1]
+    fresh = type(kernel)(kernel.path, L).answer(p)
+    assert fresh is not None and np.array_equal(fresh.view(np.int64), out.view(np.int64))
+
+
 def test_one_call_c_solve_reports_qp_failures(rti):
     """A QP that never converges (iteration limit 0) fails inside the C entry: the fallback follows, counted."""
     if rti._fused is None:

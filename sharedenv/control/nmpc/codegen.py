@@ -35,7 +35,7 @@ import numpy as np
 
 from sharedenv.config import NmpcConfig, SteeringParams, VehicleParams
 from sharedenv.control.nmpc.daqp import _DaqpC
-from sharedenv.control.nmpc.kernel import KERNEL_NAME, kernel_source
+from sharedenv.control.nmpc.kernel import INIT_NAME, KERNEL_NAME, kernel_source
 from sharedenv.control.nmpc.model import NX, P_EPSI, P_EY, P_PSI, P_R, P_T, P_THETA, P_VX, P_X, P_Y, _lin_function
 from sharedenv.control.nmpc.qp import BOUND_TOL, DAQP_INF, _build_qp_function, _Layout
 from sharedenv.files import load_json, write_atomic
@@ -102,13 +102,18 @@ def _selftest_input(cfg: NmpcConfig, L: _Layout) -> np.ndarray:
 
 
 class _CKernel:
-    """The compiled QP build called through ctypes on preallocated input / output buffers."""
+    """The compiled QP build called through ctypes on preallocated input / output buffers (the output's constant
+    entries written once, by the library's init entry)."""
 
     def __init__(self, lib_path: Path, L: _Layout) -> None:
         self.path = lib_path            # controllers of one library can be solved in one batch call
         self.lib = ctypes.CDLL(str(lib_path))
         self.inp = np.zeros(L.np)
         self.out = np.zeros(L.nout)
+        init = getattr(self.lib, INIT_NAME)
+        init.argtypes = [ctypes.c_void_p]
+        init.restype = None
+        init(self.out.ctypes.data)
         fn = getattr(self.lib, KERNEL_NAME)
         fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
         fn.restype = ctypes.c_int

@@ -9,9 +9,15 @@ The compiled backend builds the least-distance QP of one real-time iteration in 
   tests check both agree to rounding): rollout, condensing G_{k+1} = A_k·G_k + B_k·e_kᵀ over the lower
   block-triangular part only, the Gauss-Newton Hessian and gradient of eq. (14)-(15), the Cholesky factor
   H_uu = RᵀR and R⁻¹, the least-distance constraint matrix M and its bounds. Loops run over contiguous memory
-  so gcc vectorises them; the generic sparse ``casadi_mtimes`` of the MX code was 2/3 of its time.
+  so gcc vectorises them; the generic sparse ``casadi_mtimes`` of the MX code was 2/3 of its time. The Hessian
+  and the rows G·R⁻¹ of M keep their sums in registers over blocks of 4-8 columns (GCC vector extension, two
+  doubles a lane pair, no FMA), each sum with the same terms in the same order as a plain loop would add them.
 
-The output layout is :class:`sharedenv.control.nmpc.qp._Layout` (o_M, o_bu, o_bl, o_Rinv, o_c, o_x, o_G).
+The output layout is :class:`sharedenv.control.nmpc.qp._Layout` (o_M, o_bu, o_bl, o_Rinv, o_c, o_x, o_G). About
+half of it is the same for every problem (the slack columns of M, most bounds, the structural zeros of R⁻¹ and
+G): the entry ``sharedenv_nmpc_qp_init`` writes it once when the output buffer is made and the QP build writes
+only the rest, which is sound because nothing else writes the buffer (DAQP copies M into its own workspace
+before it scales it; tested).
 
 The same library holds the whole real-time iteration as one C entry, ``sharedenv_nmpc_solve`` (one job) and
 ``sharedenv_nmpc_solve_batch`` (many jobs, e.g. the envs of a vector env, in one call): input checks, the QP
@@ -32,6 +38,8 @@ from typing import Any
 from sharedenv.config import NmpcConfig
 
 KERNEL_NAME = "sharedenv_nmpc_qp_c"
+INIT_NAME = "sharedenv_nmpc_qp_init"
+"""Entry that writes the output entries that are the same for every problem (once per output buffer)."""
 
 _TEMPLATE = r"""
 #include <math.h>
@@ -59,23 +67,55 @@ _TEMPLATE = r"""
 
 int nmpc_lin(const double** arg, double** res, long long int* iw, double* w, int mem);
 
-static double G[N + 1][NX][N];       /* G[k][i][j] = d x_k[i] / d u_j, valid for j < k */
+/* Rows read in blocks of 4 or 8 lanes (a block starts at a multiple of its width) are NB long: N rounded up to
+   whole blocks of 8 (a lane past the last valid column reads an entry that is never written and is itself never
+   stored), plus 2 so that the row stride is not a multiple of a high power of two (column reads would crowd a
+   few cache sets). */
+#define NB ((N + 7) / 8 * 8 + 2)
+static double G[N + 1][NX][NB];      /* G[k][i][j] = d x_k[i] / d u_j, valid for j < k */
 static double Amat[NX * NX], Bvec[NX];
 static long long int lin_iw[{SZ_IW} + 1];
 static double lin_w[{SZ_W} + 1];
-static double H[N][N], L[N][N], Li[N][N], Ri[N][N];
+static double H[N][N], L[N][N], Li[N][N], Ri[N][NB];   /* Ri: upper triangle only, never read below */
+static double Wg[N + 1][5][N];       /* Wg[k][t][a] = w_t G[k][i_t][a], a < k */
 static double gu[N], cu[N], tmp[N];
 static double Xr[N + 1], Yr[N + 1], Pr[N + 1];
 static const int track_i[5] = {{{P_X}, {P_Y}, {P_PSI}, {P_R}, {P_T}}};
 static const double track_w[5] = {{{W_X!r}, {W_Y!r}, {W_PSI!r}, {W_R!r}, {W_T!r}}};
 
-/* row b of (g[0..k-1] · R^-1), R^-1 upper triangular: out[b] = sum_{{a <= min(b, k-1)}} g[a] Ri[a][b] */
-static void row_times_rinv(const double* g, int k, double* out) {{
-  for (int b = 0; b < N; ++b) out[b] = 0.0;
-  for (int a = 0; a < k; ++a) {{
-    const double ga = g[a];
-    for (int b = a; b < N; ++b) out[b] += ga * Ri[a][b];
+/* two lanes of doubles (GCC vector extension): + and * act lane by lane, each the scalar IEEE operation */
+typedef double v2 __attribute__((vector_size(16)));
+static inline v2 ld2(const double* x) {{ v2 v; memcpy(&v, x, sizeof v); return v; }}
+static inline v2 bc2(double x) {{ return (v2){{x, x}}; }}
+
+/* columns b0..b0+3 of (g[0..k-1] · R^-1) for the three rows ge, gr, gt (R^-1 upper triangular):
+   oe[c] = sum_{{a <= min(b0 + c, k - 1)}} ge[a] Ri[a][b0 + c], a ascending (likewise or, ot) */
+static void rows_times_rinv(const double* ge, const double* gr, const double* gt, int k, int b0, double* oe,
+                            double* orr, double* ot) {{
+  v2 el = bc2(0.0), eh = bc2(0.0), rl = bc2(0.0), rh = bc2(0.0), tl = bc2(0.0), th = bc2(0.0);
+  const int full = b0 + 1 < k ? b0 + 1 : k;            /* a < full: every lane takes the term */
+  for (int a = 0; a < full; ++a) {{
+    const v2 ral = ld2(Ri[a] + b0), rah = ld2(Ri[a] + b0 + 2);
+    const v2 e = bc2(ge[a]), r = bc2(gr[a]), t = bc2(gt[a]);
+    el += e * ral;
+    eh += e * rah;
+    rl += r * ral;
+    rh += r * rah;
+    tl += t * ral;
+    th += t * rah;
   }}
+  double se[4] = {{el[0], el[1], eh[0], eh[1]}}, sr[4] = {{rl[0], rl[1], rh[0], rh[1]}};
+  double st[4] = {{tl[0], tl[1], th[0], th[1]}};
+  const int last = b0 + 4 < k ? b0 + 4 : k;
+  for (int a = full; a < last; ++a)                  /* the triangle: lane c takes a only if a <= b0 + c */
+    for (int c = a - b0; c < 4; ++c) {{
+      se[c] += ge[a] * Ri[a][b0 + c];
+      sr[c] += gr[a] * Ri[a][b0 + c];
+      st[c] += gt[a] * Ri[a][b0 + c];
+    }}
+  memcpy(oe, se, sizeof se);
+  memcpy(orr, sr, sizeof sr);
+  memcpy(ot, st, sizeof st);
 }}
 
 static double dot(const double* a, const double* b, int n) {{
@@ -96,7 +136,7 @@ int {NAME}(const double* p, double* out) {{
   double* res[{SZ_RES} + 1];
   double uk, rk, lamv = lam;
   memcpy(xb, x0, NX * sizeof(double));
-  /* rollout + condensing */
+  /* rollout + condensing: G[k+1][i][j] = sum_l A[i][l] G[k][l][j] (l ascending, zero A[i][l] skipped), j < k */
   for (int k = 0; k < N; ++k) {{
     uk = ub[k];
     rk = rho[k];
@@ -124,10 +164,10 @@ int {NAME}(const double* p, double* out) {{
     Xr[k + 1] = Xr[k] + ds * cos(mid);
     Yr[k + 1] = Yr[k] + ds * sin(mid);
   }}
-  /* Gauss-Newton Hessian (lower triangle) and gradient */
+  /* Gauss-Newton gradient and Hessian (lower triangle): with g = G[k][i_t] and the residual r0,
+     gu[a] = sum_{{k > a}} sum_t (w_t g[a]) r0 and H[a][b] = sum_{{k > a}} sum_t (w_t g[a]) g[b], k then t ascending */
   const double lc = fmax(lam, {AUTH_MIN!r});
   const double wdt = {W_DT!r} / (lc * lc);
-  memset(H, 0, sizeof H);
   memset(gu, 0, sizeof gu);
   for (int k = 1; k <= N; ++k) {{
     for (int t = 0; t < 5; ++t) {{
@@ -140,16 +180,29 @@ int {NAME}(const double* p, double* out) {{
       const double r0 = xb[k * NX + i] - ref;
       const double* g = G[k][i];
       const double wi = track_w[t];
+      double* wg = Wg[k][t];
       for (int a = 0; a < k; ++a) {{
         const double ga = wi * g[a];
+        wg[a] = ga;
         gu[a] += ga * r0;
-        double* Ha = H[a];
-        for (int b = 0; b <= a; ++b) Ha[b] += ga * g[b];
       }}
     }}
   }}
   for (int a = 0; a < N; ++a) {{
-    for (int b = 0; b <= a; ++b) H[a][b] *= 2.0;
+    for (int b0 = 0; b0 <= a; b0 += 8) {{
+      v2 s0 = bc2(0.0), s1 = bc2(0.0), s2 = bc2(0.0), s3 = bc2(0.0);
+      for (int k = a + 1; k <= N; ++k)
+        for (int t = 0; t < 5; ++t) {{
+          const v2 ga = bc2(Wg[k][t][a]);
+          const double* g = G[k][track_i[t]] + b0;
+          s0 += ga * ld2(g);
+          s1 += ga * ld2(g + 2);
+          s2 += ga * ld2(g + 4);
+          s3 += ga * ld2(g + 6);
+        }}
+      const double s[8] = {{s0[0], s0[1], s1[0], s1[1], s2[0], s2[1], s3[0], s3[1]}};
+      for (int c = 0; c < 8 && b0 + c <= a; ++c) H[a][b0 + c] = s[c] * 2.0;
+    }}
     H[a][a] += 2.0 * wdt;
     gu[a] = 2.0 * (gu[a] + wdt * ub[a]);
   }}
@@ -162,38 +215,29 @@ int {NAME}(const double* p, double* out) {{
     for (int i = j + 1; i < N; ++i) L[i][j] = (H[i][j] - dot(L[i], L[j], j)) / d;
   }}
   for (int i = 0; i < N; ++i) {{
-    Li[i][i] = 1.0 / L[i][i];
+    Ri[i][i] = Li[i][i] = 1.0 / L[i][i];
     for (int j = 0; j < i; ++j) {{
       double s = 0.0;
       for (int m = j; m < i; ++m) s += L[i][m] * Li[m][j];
-      Li[i][j] = -s / L[i][i];
+      Ri[j][i] = Li[i][j] = -s / L[i][i];
     }}
   }}
-  for (int a = 0; a < N; ++a)
-    for (int b = 0; b < N; ++b) Ri[a][b] = (b >= a) ? Li[b][a] : 0.0;
   /* c_u = R^-1 R^-T g_u */
-  for (int b = 0; b < N; ++b) {{
-    double s = 0.0;
-    for (int a = 0; a <= b; ++a) s += Ri[a][b] * gu[a];
-    tmp[b] = s;
-  }}
+  memset(tmp, 0, sizeof tmp);
+  for (int a = 0; a < N; ++a)
+    for (int b = a; b < N; ++b) tmp[b] += Ri[a][b] * gu[a];
   for (int a = 0; a < N; ++a) {{
     double s = 0.0;
     for (int b = a; b < N; ++b) s += Ri[a][b] * tmp[b];
     cu[a] = s;
   }}
-  /* least-distance rows M (row-major MA x NV) and bounds */
+  /* least-distance rows M (row-major MA x NV; the slack columns and the zeros below the diagonal of the first N
+     rows are constant, see {INIT}) and the bounds that vary */
   double* M = out + O_M;
-  double* bu = out + O_BU;
-  double* bl = out + O_BL;
-  memset(M, 0, sizeof(double) * MA * NV);
-  for (int j = 0; j < NV; ++j) {{ bu[j] = INF; bl[j] = -INF; }}
-  for (int j = N; j < 2 * N; ++j) bl[j] = {V_S!r};
-  for (int j = 2 * N; j < 3 * N; ++j) bl[j] = {V_R!r};
-  double* bug = bu + NV;
-  double* blg = bl + NV;
+  double* bug = out + O_BU + NV;
+  double* blg = out + O_BL + NV;
   for (int r = 0; r < N; ++r) {{
-    memcpy(M + r * NV, Ri[r], N * sizeof(double));
+    memcpy(M + r * NV + r, Ri[r] + r, (N - r) * sizeof(double));
     bug[r] = {RATE!r} - ub[r] + cu[r];
     blg[r] = -{RATE!r} - ub[r] + cu[r];
   }}
@@ -205,40 +249,71 @@ int {NAME}(const double* p, double* out) {{
     double* rrl = M + (3 * N + q) * NV;
     double* rru = M + (4 * N + q) * NV;
     double* rT = M + (5 * N + q) * NV;
-    row_times_rinv(G[k][{P_EY}], k, rel);
-    memcpy(reu, rel, N * sizeof(double));
-    rel[N + q] = {INV_RS!r};
-    reu[N + q] = -{INV_RS!r};
-    row_times_rinv(G[k][{P_R}], k, rrl);
-    memcpy(rru, rrl, N * sizeof(double));
-    rrl[2 * N + q] = {INV_RR!r};
-    rru[2 * N + q] = -{INV_RR!r};
-    row_times_rinv(G[k][{P_T}], k, rT);
-    const double ebar = xb[k * NX + {P_EY}] - dot(G[k][{P_EY}], cu, k);
-    const double rbar = xb[k * NX + {P_R}] - dot(G[k][{P_R}], cu, k);
-    const double Tbar = xb[k * NX + {P_T}] - dot(G[k][{P_T}], cu, k);
-    bug[N + q] = INF;
+    const double* ge = G[k][{P_EY}];
+    const double* gr = G[k][{P_R}];
+    const double* gt = G[k][{P_T}];
+    for (int b0 = 0; b0 < N; b0 += 4) {{
+      double oe[4], orr[4], ot[4];
+      rows_times_rinv(ge, gr, gt, k, b0, oe, orr, ot);
+      for (int c = 0; c < 4 && b0 + c < N; ++c) {{
+        rel[b0 + c] = reu[b0 + c] = oe[c];
+        rrl[b0 + c] = rru[b0 + c] = orr[c];
+        rT[b0 + c] = ot[c];
+      }}
+    }}
+    double de = 0.0, dr = 0.0, dt = 0.0;           /* three dot products with c_u, each a ascending */
+    for (int a = 0; a < k; ++a) {{
+      de += ge[a] * cu[a];
+      dr += gr[a] * cu[a];
+      dt += gt[a] * cu[a];
+    }}
+    const double ebar = xb[k * NX + {P_EY}] - de;
+    const double rbar = xb[k * NX + {P_R}] - dr;
+    const double Tbar = xb[k * NX + {P_T}] - dt;
     blg[N + q] = eyl[k] - (ebar - {OFF_S!r});
     bug[2 * N + q] = eyu[k] - (ebar + {OFF_S!r});
-    blg[2 * N + q] = -INF;
-    bug[3 * N + q] = INF;
     blg[3 * N + q] = -{RMAX!r} - (rbar - {OFF_R!r});
     bug[4 * N + q] = {RMAX!r} - (rbar + {OFF_R!r});
-    blg[4 * N + q] = -INF;
     const double tb = fmax(lam, T0abs - k * {RATE!r} * {TS!r});
     bug[5 * N + q] = tb - Tbar;
     blg[5 * N + q] = -tb - Tbar;
   }}
-  /* R^-1 (row-major), c_u, sensitivities G (stage blocks 1..N, column-major) */
+  /* R^-1 (row-major, upper triangle), c_u, sensitivities G (stage blocks 1..N, column-major, j < k) */
   for (int a = 0; a < N; ++a) {{
-    memcpy(out + O_RINV + a * N, Ri[a], N * sizeof(double));
+    memcpy(out + O_RINV + a * N + a, Ri[a] + a, (N - a) * sizeof(double));
     out[O_C + a] = cu[a];
   }}
   double* Go = out + O_G;
   for (int j = 0; j < N; ++j)
-    for (int k = 1; k <= N; ++k)
-      for (int i = 0; i < NX; ++i) Go[j * (N * NX) + (k - 1) * NX + i] = (j < k) ? G[k][i][j] : 0.0;
+    for (int k = j + 1; k <= N; ++k)
+      for (int i = 0; i < NX; ++i) Go[j * (N * NX) + (k - 1) * NX + i] = G[k][i][j];
   return 0;
+}}
+
+/* The output entries that are the same for every problem, written once per output buffer ({NAME} never
+   writes them; DAQP only reads M and the bounds: it copies M into its own workspace and scales the copy): the
+   slack columns of M (zeros and ±1/r), the constant bounds, the zeros below the diagonal of R^-1 (and of its
+   copy in M) and the zeros of G for moves j >= k. */
+void {INIT}(double* out) {{
+  memset(out, 0, sizeof(double) * (O_G + N * NX * N));
+  double* M = out + O_M;
+  double* bu = out + O_BU;
+  double* bl = out + O_BL;
+  for (int j = 0; j < NV; ++j) {{ bu[j] = INF; bl[j] = -INF; }}
+  for (int j = N; j < 2 * N; ++j) bl[j] = {V_S!r};
+  for (int j = 2 * N; j < 3 * N; ++j) bl[j] = {V_R!r};
+  double* bug = bu + NV;
+  double* blg = bl + NV;
+  for (int q = 0; q < N; ++q) {{
+    M[(N + q) * NV + N + q] = {INV_RS!r};
+    M[(2 * N + q) * NV + N + q] = -{INV_RS!r};
+    M[(3 * N + q) * NV + 2 * N + q] = {INV_RR!r};
+    M[(4 * N + q) * NV + 2 * N + q] = -{INV_RR!r};
+    bug[N + q] = INF;
+    blg[2 * N + q] = -INF;
+    bug[3 * N + q] = INF;
+    blg[4 * N + q] = -INF;
+  }}
 }}
 
 /* ---- the whole real-time iteration in one call (layout of the job: sharedenv.control.nmpc.codegen._Job) ---- */
@@ -331,7 +406,7 @@ def kernel_source(cfg: NmpcConfig, lin_sizes: tuple[int, int, int, int], idx: di
     r_s, r_r = math.sqrt(2.0 * cfg.slack_l2), math.sqrt(2.0 * cfg.slack_r_l2)
     v_s, v_r = cfg.slack_l1 / r_s, cfg.slack_r_l1 / r_r
     values: dict[str, Any] = dict(
-        N=cfg.N, NX=nx, INF=inf, NAME=KERNEL_NAME, TS=cfg.Ts, RATE=cfg.torque_rate_max, RMAX=cfg.r_max,
+        N=cfg.N, NX=nx, INF=inf, NAME=KERNEL_NAME, INIT=INIT_NAME, TS=cfg.Ts, RATE=cfg.torque_rate_max, RMAX=cfg.r_max,
         W_X=cfg.w_X, W_Y=cfg.w_Y, W_PSI=cfg.w_Psi, W_R=cfg.w_r, W_T=cfg.w_T, W_DT=cfg.w_dT,
         AUTH_MIN=cfg.authority_min, V_S=v_s, V_R=v_r, INV_RS=1.0 / r_s, INV_RR=1.0 / r_r,
         OFF_S=v_s / r_s, OFF_R=v_r / r_r, BOUND_TOL=bound_tol,
