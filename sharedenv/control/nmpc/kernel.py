@@ -145,13 +145,16 @@ int {NAME}(const double* p, double* out) {{
     if (nmpc_lin(arg, res, lin_iw, lin_w, 0)) return 1;
     for (int i = 0; i < NX; ++i) {{
       double* gi = G[k + 1][i];
-      for (int j = 0; j < k; ++j) gi[j] = 0.0;
+      int first = 1;                                   /* each sum starts at +0 */
       for (int l = 0; l < NX; ++l) {{
         const double a = Amat[i + l * NX];
         if (a == 0.0) continue;
         const double* gl = G[k][l];
-        for (int j = 0; j < k; ++j) gi[j] += a * gl[j];
+        if (first) for (int j = 0; j < k; ++j) gi[j] = 0.0 + a * gl[j];
+        else for (int j = 0; j < k; ++j) gi[j] += a * gl[j];
+        first = 0;
       }}
+      if (first) for (int j = 0; j < k; ++j) gi[j] = 0.0;
       gi[k] = Bvec[i];
     }}
   }}
