@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/bench_nmpc_glue.py [--calls 300] [--repeats 7]
 
 The same corrective problem is solved repeatedly (warm working set, 1-2 DAQP iterations): ``solve()`` (shape
-checks, packing, the C entry ``sharedenv_nmpc_solve``, the NmpcSolution), the C entry alone, and the previous
-step-by-step path (QP-build call, DAQP call, numpy post-processing) for comparison; glue = solve - C entry.
+checks, packing, the C entry ``sharedenv_nmpc_solve``, the NmpcSolution), the C entry alone, its QP build alone
+(``sharedenv_nmpc_qp_c``; the rest of the C entry is DAQP and the post-processing) and the previous step-by-step
+path (QP-build call, DAQP call, numpy post-processing) for comparison; glue = solve - C entry.
 Best of ``--repeats`` interleaved blocks of ``--calls`` calls, ``time.process_time`` (other jobs do not count).
 """
 
@@ -46,10 +47,11 @@ def main() -> None:
     x0 = np.zeros(NX)
     x0[P_VX], x0[P_EY] = 25.0, 0.5
     job = fused._fused
-    solve, c_only, old = _cpu_us([lambda: fused.solve(x0, 6.0), job, lambda: stepwise.solve(x0, 6.0)],
-                                 args.calls, args.repeats)
+    fused.solve(x0, 6.0)                        # the packed problem the QP build is timed on
+    solve, c_only, build, old = _cpu_us([lambda: fused.solve(x0, 6.0), job, job.kernel,
+                                         lambda: stepwise.solve(x0, 6.0)], args.calls, args.repeats)
     glue = solve - c_only
-    print(f"solve() {solve:.1f} us; its C entry {c_only:.1f} us; Python glue {glue:.1f} us "
+    print(f"solve() {solve:.1f} us; its C entry {c_only:.1f} us (QP build {build:.1f} us); Python glue {glue:.1f} us "
           f"({100 * glue / solve:.1f} % of the solve); step-by-step Python path {old:.1f} us "
           f"(glue {old - c_only:.1f} us)")
 

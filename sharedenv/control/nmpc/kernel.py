@@ -10,11 +10,12 @@ The compiled backend builds the least-distance QP of one real-time iteration in 
   block-triangular part only, the Gauss-Newton Hessian and gradient of eq. (14)-(15), the Cholesky factor
   H_uu = RᵀR and R⁻¹, the least-distance constraint matrix M and its bounds. Loops run over contiguous memory
   so gcc vectorises them; the generic sparse ``casadi_mtimes`` of the MX code was 2/3 of its time. The Hessian
-  and the rows G·R⁻¹ of M keep their sums in registers over blocks of 4-8 columns (GCC vector extension, two
-  doubles a lane pair, no FMA), each sum with the same terms in the same order as a plain loop would add them.
+  and the rows G·R⁻¹ of M keep their sums in registers over blocks of 4-8 columns (GCC vector extension of two
+  doubles: each lane multiplies and adds as the scalar code does, no FMA), each sum with the same terms in the
+  same order as a plain loop adds them.
 
 The output layout is :class:`sharedenv.control.nmpc.qp._Layout` (o_M, o_bu, o_bl, o_Rinv, o_c, o_x, o_G). About
-half of it is the same for every problem (the slack columns of M, most bounds, the structural zeros of R⁻¹ and
+60 % of it is the same for every problem (the slack columns of M, most bounds, the structural zeros of R⁻¹ and
 G): the entry ``sharedenv_nmpc_qp_init`` writes it once when the output buffer is made and the QP build writes
 only the rest, which is sound because nothing else writes the buffer (DAQP copies M into its own workspace
 before it scales it; tested).
