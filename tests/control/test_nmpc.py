@@ -507,6 +507,36 @@ def test_qp_build_output_is_only_read_by_daqp_and_its_constant_part_holds(cfg):
     assert fresh is not None and np.array_equal(fresh.view(np.int64), out.view(np.int64))
 
 
+def test_controllers_in_several_threads_give_the_sequential_solutions():
+    """Controllers of one compiled library share its static work arrays; solved from four Python threads at
+    once they give exactly the solutions of solving the same sequences one controller after another (the
+    library keeps the GIL during a call, so the threads cannot overwrite each other's work)."""
+    import threading
+
+    cfg = CORRECTIVE_NMPC
+    rng = np.random.default_rng(11)
+    problems = [[_random_problem(rng, cfg) for _ in range(150)] for _ in range(4)]
+    want = []
+    for seq in problems:
+        c = SharedSteeringNMPC(cfg)
+        want.append([c.solve(*prob) for prob in seq])
+    got: list[list] = [[] for _ in problems]
+    barrier = threading.Barrier(len(problems))
+
+    def run(k: int) -> None:
+        c = SharedSteeringNMPC(cfg)
+        barrier.wait()
+        got[k] = [c.solve(*prob) for prob in problems[k]]
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(len(problems))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for w, g in zip(want, got, strict=True):
+        assert len(g) == len(w) and all(_same_solution(a, b) for a, b in zip(w, g, strict=True))
+
+
 def test_one_call_c_solve_reports_qp_failures(rti):
     """A QP that never converges (iteration limit 0) fails inside the C entry: the fallback follows, counted."""
     if rti._fused is None:

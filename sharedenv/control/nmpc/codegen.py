@@ -103,11 +103,15 @@ def _selftest_input(cfg: NmpcConfig, L: _Layout) -> np.ndarray:
 
 class _CKernel:
     """The compiled QP build called through ctypes on preallocated input / output buffers (the output's constant
-    entries written once, by the library's init entry)."""
+    entries written once, by the library's init entry).
+
+    The library's work arrays are static, shared by every controller of one problem configuration, so it is
+    loaded as a :class:`ctypes.PyDLL`: its calls keep the GIL (plain ctypes releases it), so controllers used
+    from several Python threads at once solve one after another instead of overwriting each other's work."""
 
     def __init__(self, lib_path: Path, L: _Layout) -> None:
         self.path = lib_path            # controllers of one library can be solved in one batch call
-        self.lib = ctypes.CDLL(str(lib_path))
+        self.lib = ctypes.PyDLL(str(lib_path))
         self.inp = np.zeros(L.np)
         self.out = np.zeros(L.nout)
         init = getattr(self.lib, INIT_NAME)
