@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, SupportsFloat
 
 import gymnasium as gym
@@ -62,6 +62,8 @@ _DIVERGED = 1e6
 """Largest Euclidean norm of the plant state (positions [m], speeds [m/s], angles [rad], ...) still called
 healthy; checked as a squared norm (one dot product: NaN or inf fail the comparison too)."""
 _DIVERGED_SQ = _DIVERGED * _DIVERGED
+_MODE_VALUES = {mode: float(code) for mode, code in MODE_CODES.items()}
+"""The log's ``mode`` column value of each mode label."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +96,11 @@ class RewardConfig:
 def _e_y_rate(vx: float, vy: float, e_psi: float) -> float:
     """ė_y = v_x·sin e_ψ + v_y·cos e_ψ [m/s], eq. (7)."""
     return vx * math.sin(e_psi) + vy * math.cos(e_psi)
+
+
+def _clamped(values: Sequence[float], lows: list[float], highs: list[float]) -> list[float]:
+    """``values`` clamped to [low, high] element-wise (NaN passes): plain Python beats np.clip for a few floats."""
+    return [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(values, lows, highs, strict=True)]
 
 
 def _validated_action(action: Any, n: int) -> tuple[float, ...]:
@@ -231,9 +238,18 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 if self._pedal_mode else 1,), dtype=np.float32)
         low, high = ob.observation_bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self._obs_low, self._obs_high = low.tolist(), high.tolist()
+        self._ego_bounds = (low[:ob.N_EGO].tolist(), high[:ob.N_EGO].tolist())
+        # per vehicle slot: the bounds of (ds, l, dv, vl, length), the "present" flag and an empty slot, clamped
+        self._slot_bounds: list[tuple[list[float], list[float], float]] = []
+        self._slot_empty: list[list[float]] = []
+        for k in range(ob.N_VEHICLE_SLOTS):
+            i = ob.slot(k, "present")
+            lo, hi = low[i:i + ob.SLOT_SIZE].tolist(), high[i:i + ob.SLOT_SIZE].tolist()
+            self._slot_bounds.append((lo[1:], hi[1:], _clamped([1.0], lo[:1], hi[:1])[0]))
+            self._slot_empty.append(_clamped([0.0] * ob.SLOT_SIZE, lo, hi))
         self._dt = self.plant_config.rates.control_dt
-        n = self.nmpc_config.N
+        n = self._horizon = self.nmpc_config.N
+        self._authority_max = self.nmpc_config.authority_max
         self._stage_times = np.arange(n + 1) * self._dt
         self._renderer: Any = None
         self._upper_cache: tuple[Any, float] = (None, 0.0)
@@ -293,11 +309,18 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             "action_mode": self.action_mode, "seed": seed, "spec": spec.to_dict(),
             "driver_arm": to_mapping(self.plant_config.arm), "nmpc_backend": self.nmpc.backend,
         })
+        # per-episode constants of the step (the same expressions the step evaluated each time)
+        self._t_last = spec.duration - 1e-9
+        self._visibility = spec.visibility
+        self._set_speed = spec.acc_set_speed
+        self._progress_scale = spec.acc_set_speed * self._dt
+        self._effort_scale = self.plant_config.arm.torque_max
         self._started = True
-        info = self._info(0.0, self._mode, -1, 0.0, False)
+        st = self.plant.state.tolist()
+        info = self._info(self._mode, -1, 0.0, False, st)
         if self.render_mode == "human":
             self.render()
-        return self._observation(), info
+        return self._observation(st), info
 
     # ------------------------------------------------------------------------------------------------ step
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -325,22 +348,24 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             a = min(max(a, -1.0), 1.0)
         world = self.world
         assert world is not None
-        st = self.plant.state
-        vx, vy = float(st[IVX]), float(st[IVY])
+        st = self.plant.state.tolist()
+        vx, vy = st[IVX], st[IVY]
         e_y, e_psi = self._e_y, self._e_psi
         e_y_rate = _e_y_rate(vx, vy, e_psi)
 
         # tactical level
         decision = self.arbitration.decide(self._context(e_y, e_y_rate, vx))
         if self._user_arbitration:
-            decision = checked_decision(decision, self.nmpc_config.N)
-        lam = min(float(decision.authority), self.nmpc_config.authority_max)  # a user λ above the max is clipped
+            decision = checked_decision(decision, self._horizon)
+        lam = decision.authority            # a float ≥ 0 (ArbitrationDecision converts and checks it)
+        if self._authority_max < lam:       # min(λ, λ_max): a user λ above the max is clipped
+            lam = self._authority_max
 
         # operational level (skipped when there is nothing to command)
         t_start = self._torque_mpc
         problem = None
         if lam > 0.0 or t_start != 0.0:
-            x0 = lane_local_state(e_y, e_psi, vx, vy, float(st[IR]), float(st[ITHETA]), float(st[IOMEGA]), t_start)
+            x0 = lane_local_state(e_y, e_psi, vx, vy, st[IR], st[ITHETA], st[IOMEGA], t_start)
             curvature = world.road.curvature_profile(self._s + vx * self._stage_times)
             problem = (x0, lam, decision.ey_upper, self._corridor_lower(decision.ey_lower, vx), curvature)
         return a, pedal, clipped, decision, lam, t_start, vx, problem
@@ -357,7 +382,13 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                       ) -> tuple[float, float, float, float, int, float]:
         """The arguments of :meth:`ExecutionLoop.advance` for this step."""
         a, pedal, _, _, _, t_start, vx, _ = begin
-        return t_start, op[0], op[3], a * self._input_scale, self._input_mode, self._ax(vx, pedal)
+        world = self.world
+        assert world is not None
+        # the ACC to the world's lead (lateral-overlap rule), its kick-down rule and the driver's pedal (0 in the 1-D
+        # modes): sharedenv.world.acc.Acc
+        ax = self.acc.acceleration(vx, self._set_speed, world.lead_gap, world.lead_speed, self._e_y,
+                                   world.road.lane_width, pedal)
+        return t_start, op[0], op[3], a * self._input_scale, self._input_mode, ax
 
     def _step_end(self, begin: tuple[Any, ...], op: tuple[float, int, float, float],
                   plant_out: tuple[float, float, float]) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -368,6 +399,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         state = self.plant.state
         if not state.dot(state) < _DIVERGED_SQ:     # numerical health: NaN, inf or divergence
             return self._numerical_failure(mode, status, solve_ms, clipped)
+        st = state.tolist()
         world = self.world
         assert world is not None
         dt = self._dt
@@ -375,28 +407,27 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._authority, self._mode = lam, mode
 
         # world
-        s, l, lane_heading = world.road.to_road(float(state[IX]), float(state[IY]))
-        e_psi_new = (float(state[IPSI]) - lane_heading + math.pi) % _TWO_PI - math.pi
-        speed = float(state[IVX])
-        world.step(dt, s, l, speed, e_psi_new)
+        s, l, lane_heading = world.road.to_road(st[IX], st[IY])
+        e_psi_new = (st[IPSI] - lane_heading + math.pi) % _TWO_PI - math.pi
+        world.step(dt, s, l, st[IVX], e_psi_new)
         ds = s - self._s
         self._s, self._e_y, self._e_psi = s, l, e_psi_new
         self._t += dt
 
-        terminated = bool(world.crashed or world.road_departure)
-        truncated = (not terminated) and self._t >= self.episode_spec.duration - 1e-9
+        terminated = world.crashed or world.road_departure      # bools
+        truncated = (not terminated) and self._t >= self._t_last
         reward, terms = self._reward(ds, td, terminated)
         self._return += reward
-        info = self._info(reward, mode, status, solve_ms, clipped)
+        info = self._info(mode, status, solve_ms, clipped, st)
         info["reward_terms"] = terms
         info["pedal"] = pedal
-        self._log_row(a, pedal, reward, lam, decision, t_start, t_end, status, solve_ms)
+        self._log_row(a, pedal, reward, lam, decision, t_start, t_end, status, solve_ms, st)
         if terminated or truncated:
             info["kpis"] = self.episode_summary()
             self._started = False
         if self.render_mode == "human":
             self.render()
-        return self._observation(), reward, terminated, truncated, info
+        return self._observation(st), reward, terminated, truncated, info
 
     def _numerical_failure(self, mode: str, status: int, solve_ms: float,
                            clipped: bool) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -409,25 +440,26 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         message = (f"numerical failure at t = {self._t + self._dt:.3f} s: the plant state is not finite or its norm "
                    f"exceeds {_DIVERGED:g} (plant parameters outside their physical range?)")
         self.episode_log.meta["numerical_failure"] = message
-        info = self._info(0.0, mode, status, solve_ms, clipped)
+        st = self.plant.state.tolist()
+        info = self._info(mode, status, solve_ms, clipped, st)
         info.update(reward_terms={}, pedal=0.0, numerical_failure=message, kpis=self.episode_summary())
         self._started = False
-        return self._observation(), 0.0, True, False, info
+        return self._observation(st), 0.0, True, False, info
 
     # ------------------------------------------------------------------------------------------------ parts
     def arbitration_context(self) -> ArbitrationContext:
         """The context the arbitration reads at the next ``step``: what the automation senses now."""
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before arbitration_context()")
-        st = self.plant.state
-        vx = float(st[IVX])
-        return self._context(self._e_y, _e_y_rate(vx, float(st[IVY]), self._e_psi), vx)
+        st = self.plant.state.tolist()
+        vx = st[IVX]
+        return self._context(self._e_y, _e_y_rate(vx, st[IVY], self._e_psi), vx)
 
     def _context(self, e_y: float, e_y_rate: float, vx: float) -> ArbitrationContext:
         world = self.world
         assert world is not None
         dtc_onc, rel = world.sensed_oncoming()
-        n = self.nmpc_config.N
+        n = self._horizon
         moto = world.motorcycle_prediction(n, self._dt) if self._uses_predictions else None
         others = (moto,) if moto is not None else ()
         pred = None     # only rules that compare predictions need the ego's (skip the work otherwise)
@@ -439,17 +471,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             else:     # no NMPC plan this step: constant-velocity prediction
                 pred[:, 0] = self._s + vx * self._stage_times
                 pred[:, 1] = e_y + e_y_rate * self._stage_times
-        return ArbitrationContext(t=self._t, e_y=float(e_y), e_y_rate=float(e_y_rate), dtc_oncoming=float(dtc_onc),
-                                  rel_speed_oncoming=float(rel), torque_driver=float(self._torque_driver),
-                                  ego_prediction=pred, others_prediction=others, horizon=n)
-
-    def _ax(self, vx: float, pedal: float = 0.0) -> float:
-        """Longitudinal acceleration (:class:`sharedenv.world.acc.Acc`): the ACC to the world's lead
-        (lateral-overlap rule), its kick-down rule and the driver's pedal (0 in the 1-D modes)."""
-        world = self.world
-        assert world is not None
-        return self.acc.acceleration(vx, self.episode_spec.acc_set_speed, world.lead_gap, world.lead_speed,
-                                     self._e_y, world.road.lane_width, pedal)
+        return ArbitrationContext.of_floats(self._t, e_y, e_y_rate, dtc_onc, rel, self._torque_driver, pred, others, n)
 
     def _corridor_lower(self, ey_lower: np.ndarray, vx: float) -> np.ndarray:
         """Raise the NMPC's lower e_y bound at the stages where the ego, already clear of the truck's lane, is
@@ -475,25 +497,25 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         out[overlap] = np.maximum(out[overlap], floor)
         return out
 
-    def _observation(self) -> np.ndarray:
+    def _observation(self, st: list[float]) -> np.ndarray:
+        """The observation (sharedenv.observation) clamped to the observation space; ``st`` = the plant state."""
         world = self.world
         assert world is not None
-        st = self.plant.state
         road = world.road
         s = self._s
-        obs = [self._e_y, self._e_psi, float(st[IR]), float(st[IVX]), float(st[ITHETA]), float(st[IOMEGA]),
-               self._torque_motor, road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW),
-               self.episode_spec.visibility]
+        obs = _clamped([self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor,
+                        road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW), self._visibility],
+                       *self._ego_bounds)
         seen = world.perceived()
+        n_seen = len(seen)
         for k in range(ob.N_VEHICLE_SLOTS):
-            if k < len(seen):
-                obs.append(1.0)
-                obs.extend(seen[k])
+            if k < n_seen:
+                lo, hi, present = self._slot_bounds[k]
+                obs.append(present)
+                obs.extend(_clamped(seen[k], lo, hi))
             else:
-                obs.extend((0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        # 28 floats: clamping in plain Python is faster than np.clip at this size
-        return np.array([lo if v < lo else (hi if v > hi else v)
-                         for v, lo, hi in zip(obs, self._obs_low, self._obs_high, strict=True)], dtype=np.float32)
+                obs.extend(self._slot_empty[k])
+        return np.array(obs, dtype=np.float32)
 
     def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:
         world = self.world
@@ -511,45 +533,41 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         elif self._overtaking and e_y < 0.25 * lw:
             self._overtaking = False     # aborted: back behind the truck
         terms = {
-            "progress": rc.w_progress * ds / (self.episode_spec.acc_set_speed * self._dt),
+            "progress": rc.w_progress * ds / self._progress_scale,
             "lane": -rc.w_lane * d_lane * d_lane,
-            "effort": -rc.w_effort * (torque_driver / self.plant_config.arm.torque_max) ** 2,
+            "effort": -rc.w_effort * (torque_driver / self._effort_scale) ** 2,
             "off_road": -rc.w_offroad * float(world.off_road),
             "overtake": rc.w_overtake * completed,
             "crash": -rc.w_crash * float(terminated),
         }
-        return float(sum(terms.values())), terms
+        return sum(terms.values()), terms         # a float: every term is one
 
-    def _info(self, reward: float, mode: str, status: int, solve_ms: float, clipped: bool) -> dict[str, Any]:
+    def _info(self, mode: str, status: int, solve_ms: float, clipped: bool, st: list[float]) -> dict[str, Any]:
+        """The info keys of every reset and step (``st`` = the plant state); the world's flags are bools."""
         world = self.world
         assert world is not None
-        lam = self._authority
         return {
-            "authority": lam, "torque_mpc": self._torque_mpc, "torque_motor": self._torque_motor,
-            "torque_driver": self._torque_driver, "steering_angle": float(self.plant.state[ITHETA]),
-            "e_y": self._e_y, "ttc": world.ttc, "dtc": world.dtc, "mode": mode, "nmpc_status": status,
-            "nmpc_ms": solve_ms, "crashed": bool(world.crashed), "road_departure": bool(world.road_departure),
-            "off_road": bool(world.off_road), "action_clipped": clipped, "t": self._t,
+            "authority": self._authority, "torque_mpc": self._torque_mpc, "torque_motor": self._torque_motor,
+            "torque_driver": self._torque_driver, "steering_angle": st[ITHETA], "e_y": self._e_y,
+            "ttc": world.ttc, "dtc": world.dtc, "mode": mode, "nmpc_status": status, "nmpc_ms": solve_ms,
+            "crashed": world.crashed, "road_departure": world.road_departure, "off_road": world.off_road,
+            "action_clipped": clipped, "t": self._t,
         }
 
     def _log_row(self, a: float, pedal: float, reward: float, lam: float, decision: ArbitrationDecision,
-                 t_start: float, t_end: float, status: int, solve_ms: float) -> None:
+                 t_start: float, t_end: float, status: int, solve_ms: float, st: list[float]) -> None:
         w = self.world
         assert w is not None
-        st = self.plant.state
+        upper, upper_min = self._upper_cache       # min(upper) cached while the arbitration returns the same
+        if decision.ey_upper is not upper:          # (shared, read-only) bound array
+            upper = decision.ey_upper
+            self._upper_cache = (upper, upper_min := float(upper.min()))
         # LOG_COLUMNS order: the ego's part, World.LOG_FIELDS, then the driver's action (steering, pedal) and the reward
         self.episode_log.append_values((
-            self._t, self._s, self._e_y, self._e_psi, float(st[IVX]), float(st[IVY]), float(st[IR]),
-            float(st[ITHETA]), float(st[IOMEGA]), lam, t_end, (t_end - t_start) / self._dt, self._torque_motor,
-            self._torque_driver, float(MODE_CODES[decision.mode]), self._upper_min(decision.ey_upper),
-            float(status), solve_ms,
+            self._t, self._s, self._e_y, self._e_psi, st[IVX], st[IVY], st[IR], st[ITHETA], st[IOMEGA], lam, t_end,
+            (t_end - t_start) / self._dt, self._torque_motor, self._torque_driver, _MODE_VALUES[decision.mode],
+            upper_min, float(status), solve_ms,
         ) + w.log_values() + (a, pedal, reward))
-
-    def _upper_min(self, upper: np.ndarray) -> float:
-        """min(upper), cached while the arbitration returns the same (shared, read-only) bound array."""
-        if upper is not self._upper_cache[0]:
-            self._upper_cache = (upper, float(upper.min()))
-        return self._upper_cache[1]
 
     def episode_summary(self) -> dict[str, Any]:
         """The episode's KPIs (sharedenv.kpi) plus ``r`` (return) and ``l`` (length); ``info["kpis"]`` at the end."""

@@ -97,6 +97,27 @@ class ArbitrationContext:
                            for i, o in enumerate(self.others_prediction))
             object.__setattr__(self, "others_prediction", others)
 
+    @classmethod
+    def of_floats(cls, t: float, e_y: float, e_y_rate: float, dtc_oncoming: float, rel_speed_oncoming: float,
+                  torque_driver: float, ego_prediction: np.ndarray | None, others_prediction: tuple[np.ndarray, ...],
+                  horizon: int) -> ArbitrationContext:
+        """The context the constructor builds, for the env's fast path: scalars that are Python floats passing the
+        constructor's checks (finite; ``dtc_oncoming`` may be +inf), no predictions and an int horizon ≥ 1 skip
+        the per-field checks; anything else goes through the constructor (its conversions and errors)."""
+        if (ego_prediction is None and not others_prediction and type(t) is float and type(e_y) is float
+                and type(e_y_rate) is float and type(rel_speed_oncoming) is float and type(torque_driver) is float
+                and type(dtc_oncoming) is float and type(horizon) is int and horizon >= 1
+                and math.isfinite(t + e_y + e_y_rate + rel_speed_oncoming + torque_driver)
+                and dtc_oncoming == dtc_oncoming and dtc_oncoming != -_INF):
+            ctx = object.__new__(cls)
+            object.__setattr__(ctx, "__dict__", {
+                "t": t, "e_y": e_y, "e_y_rate": e_y_rate, "dtc_oncoming": dtc_oncoming,
+                "rel_speed_oncoming": rel_speed_oncoming, "torque_driver": torque_driver, "ego_prediction": None,
+                "others_prediction": (), "horizon": horizon})
+            return ctx
+        return cls(t, e_y, e_y_rate, dtc_oncoming, rel_speed_oncoming, torque_driver, ego_prediction,
+                   others_prediction, horizon)
+
 
 @dataclasses.dataclass(frozen=True)
 class ArbitrationDecision:
@@ -178,6 +199,20 @@ def _const(value: float, horizon: int) -> np.ndarray:
         arr.flags.writeable = False
         _BOUNDS_CACHE[key] = arr
     return arr
+
+
+_DECISION_CACHE: dict[tuple[float, float, float, float, str, int], ArbitrationDecision] = {}
+
+
+def _const_decision(authority: float, lower: float, upper: float, mode: str, horizon: int) -> ArbitrationDecision:
+    """A cached decision with the constant bounds of :func:`_const`: one shared (frozen) object per distinct
+    decision, so an arbitration that repeats itself builds nothing per period (the key tells 0.0 from -0.0)."""
+    key = (authority, math.copysign(1.0, authority), lower, upper, mode, horizon)
+    decision = _DECISION_CACHE.get(key)
+    if decision is None:
+        decision = _DECISION_CACHE[key] = ArbitrationDecision(authority, _const(lower, horizon),
+                                                              _const(upper, horizon), mode)
+    return decision
 
 
 def _use_case_bounds(use_case: str) -> tuple[float, float]:

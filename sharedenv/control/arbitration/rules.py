@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sharedenv.control.arbitration.base import _INF, ArbitrationContext, ArbitrationDecision, _const
+from sharedenv.control.arbitration.base import _INF, ArbitrationContext, ArbitrationDecision, _const, _const_decision
 from sharedenv.validation import ConfigError, check_fields, check_range, ranged
 
 __all__ = ["RulesConfig", "RulesArbitration", "rules_bounds", "stage_distances"]
@@ -96,12 +96,11 @@ class RulesArbitration:
     def decide(self, ctx: ArbitrationContext) -> ArbitrationDecision:
         c = self.config
         h = ctx.horizon
-        lower = _const(c.ey_lower, h)
         if ctx.ego_prediction is None or not ctx.others_prediction:
-            return ArbitrationDecision(c.authority_safe, lower, _const(c.ey_upper_safe, h), "assist")
+            return _const_decision(c.authority_safe, c.ey_lower, c.ey_upper_safe, "assist", h)
         d = stage_distances(ctx.ego_prediction, ctx.others_prediction)
         risk = d < c.distance_threshold  # eq. (20): e_ymax(k) = safe if d(k) ≥ threshold
         if not risk.any():  # eq. (21): min d ≥ threshold
-            return ArbitrationDecision(c.authority_safe, lower, _const(c.ey_upper_safe, h), "assist")
+            return _const_decision(c.authority_safe, c.ey_lower, c.ey_upper_safe, "assist", h)
         upper = np.where(risk, c.ey_upper_risk, c.ey_upper_safe)
-        return ArbitrationDecision(c.authority_risk, lower, upper, "evade")
+        return ArbitrationDecision(c.authority_risk, _const(c.ey_lower, h), upper, "evade")

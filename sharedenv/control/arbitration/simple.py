@@ -6,7 +6,12 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from sharedenv.control.arbitration.base import ArbitrationContext, ArbitrationDecision, _const, _use_case_bounds
+from sharedenv.control.arbitration.base import (
+    ArbitrationContext,
+    ArbitrationDecision,
+    _const_decision,
+    _use_case_bounds,
+)
 from sharedenv.validation import ConfigError, check_fields, ranged
 
 __all__ = ["BaselineConfig", "ManualArbitration", "FixedAuthority", "BaselineArbitration"]
@@ -25,8 +30,7 @@ class ManualArbitration:
         """Stateless."""
 
     def decide(self, ctx: ArbitrationContext) -> ArbitrationDecision:
-        return ArbitrationDecision(0.0, _const(self.ey_lower_value, ctx.horizon),
-                                   _const(self.ey_upper_value, ctx.horizon), "manual")
+        return _const_decision(0.0, self.ey_lower_value, self.ey_upper_value, "manual", ctx.horizon)
 
 
 class FixedAuthority:
@@ -46,8 +50,7 @@ class FixedAuthority:
         """Stateless."""
 
     def decide(self, ctx: ArbitrationContext) -> ArbitrationDecision:
-        return ArbitrationDecision(self.authority, _const(self.ey_lower_value, ctx.horizon),
-                                   _const(self.ey_upper_value, ctx.horizon), "assist")
+        return _const_decision(self.authority, self.ey_lower_value, self.ey_upper_value, "assist", ctx.horizon)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,7 +104,6 @@ class BaselineArbitration:
             self.yielding = True
         elif self.yielding and ctx.e_y <= c.ey_resume:
             self.yielding = False
-        lo, hi = _const(self.ey_lower_value, ctx.horizon), _const(self.ey_upper_value, ctx.horizon)
         if self.yielding:
-            return ArbitrationDecision(0.0, lo, hi, "manual")
-        return ArbitrationDecision(c.authority, lo, hi, "assist")
+            return _const_decision(0.0, self.ey_lower_value, self.ey_upper_value, "manual", ctx.horizon)
+        return _const_decision(c.authority, self.ey_lower_value, self.ey_upper_value, "assist", ctx.horizon)
