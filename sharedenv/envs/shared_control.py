@@ -62,6 +62,9 @@ _DIVERGED = 1e6
 """Largest Euclidean norm of the plant state (positions [m], speeds [m/s], angles [rad], ...) still called
 healthy; checked as a squared norm (one dot product: NaN or inf fail the comparison too)."""
 _DIVERGED_SQ = _DIVERGED * _DIVERGED
+_HEALTHY_NORM = _DIVERGED * (1.0 - 1e-9)
+"""A Euclidean norm (math.hypot, within an ulp) this far below ``_DIVERGED`` proves the squared norm (a dot product,
+rounding ≈ 1e-15) below ``_DIVERGED_SQ``: the cheap test passes healthy states, the squared norm decides the rest."""
 _MODE_VALUES = {mode: float(code) for mode, code in MODE_CODES.items()}
 """The log's ``mode`` column value of each mode label."""
 
@@ -103,11 +106,11 @@ def _clamped(values: Sequence[float], lows: list[float], highs: list[float]) -> 
     return [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(values, lows, highs, strict=True)]
 
 
-def _validated_action(action: Any, n: int) -> tuple[float, ...]:
+def _validated_action(action: Any, n: int) -> list[float]:
     """The ``n`` action components (1: steering; 2: steering, pedal); ValueError for NaN/inf, a wrong shape
     (``(n,)``, or ``(1, n)`` for the pedal modes) or a non-numeric dtype."""
     if type(action) is np.ndarray and action.shape == (n,) and action.dtype.kind == "f":
-        values = tuple(action.tolist())
+        values = action.tolist()
     else:
         arr = np.asarray(action)
         if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
@@ -116,10 +119,10 @@ def _validated_action(action: Any, n: int) -> tuple[float, ...]:
         if arr.size != n or (arr.ndim > 1 and not batch_of_one):
             what = " (steering, pedal)" if n == 2 else ""
             raise ValueError(f"action {action!r}: expected shape ({n},){what}, got shape {arr.shape}")
-        values = tuple(float(v) for v in arr.reshape(-1))
+        values = [float(v) for v in arr.reshape(-1)]
     for v in values:
         if not math.isfinite(v):
-            raise ValueError(f"action = {values if n > 1 else values[0]!r}: expected finite numbers in [-1, 1]")
+            raise ValueError(f"action = {tuple(values) if n > 1 else values[0]!r}: expected finite numbers in [-1, 1]")
     return values
 
 
@@ -241,12 +244,14 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._ego_bounds = (low[:ob.N_EGO].tolist(), high[:ob.N_EGO].tolist())
         # per vehicle slot: the bounds of (ds, l, dv, vl, length), the "present" flag and an empty slot, clamped
         self._slot_bounds: list[tuple[list[float], list[float], float]] = []
-        self._slot_empty: list[list[float]] = []
+        empty: list[list[float]] = []
         for k in range(ob.N_VEHICLE_SLOTS):
             i = ob.slot(k, "present")
             lo, hi = low[i:i + ob.SLOT_SIZE].tolist(), high[i:i + ob.SLOT_SIZE].tolist()
             self._slot_bounds.append((lo[1:], hi[1:], _clamped([1.0], lo[:1], hi[:1])[0]))
-            self._slot_empty.append(_clamped([0.0] * ob.SLOT_SIZE, lo, hi))
+            empty.append(_clamped([0.0] * ob.SLOT_SIZE, lo, hi))
+        # the empty slots k..N-1 in one list, for k = 0..N (k vehicles seen)
+        self._slot_tails = [[v for e in empty[k:] for v in e] for k in range(ob.N_VEHICLE_SLOTS + 1)]
         self._dt = self.plant_config.rates.control_dt
         n = self._horizon = self.nmpc_config.N
         self._authority_max = self.nmpc_config.authority_max
@@ -397,9 +402,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         tm, td, _tsat = plant_out
         mode = decision.mode
         state = self.plant.state
-        if not state.dot(state) < _DIVERGED_SQ:     # numerical health: NaN, inf or divergence
-            return self._numerical_failure(mode, status, solve_ms, clipped)
         st = state.tolist()
+        if not (math.hypot(*st) < _HEALTHY_NORM or state.dot(state) < _DIVERGED_SQ):   # NaN, inf or divergence
+            return self._numerical_failure(mode, status, solve_ms, clipped)
         world = self.world
         assert world is not None
         dt = self._dt
@@ -506,15 +511,11 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         obs = _clamped([self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor,
                         road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW), self._visibility],
                        *self._ego_bounds)
-        seen = world.perceived()
-        n_seen = len(seen)
-        for k in range(ob.N_VEHICLE_SLOTS):
-            if k < n_seen:
-                lo, hi, present = self._slot_bounds[k]
-                obs.append(present)
-                obs.extend(_clamped(seen[k], lo, hi))
-            else:
-                obs.extend(self._slot_empty[k])
+        seen = world.perceived()[:ob.N_VEHICLE_SLOTS]
+        for vehicle, (lo, hi, present) in zip(seen, self._slot_bounds, strict=False):
+            obs.append(present)
+            obs.extend(_clamped(vehicle, lo, hi))
+        obs.extend(self._slot_tails[len(seen)])
         return np.array(obs, dtype=np.float32)
 
     def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:

@@ -113,6 +113,16 @@ class TwoWayRoad:
             x, y, h = self._piece_world(self._pieces[-1], s + seg_len, 0.0)
             s += seg_len
         self._single = len(self._pieces) == 1
+        # what _project needs of each piece, evaluated once (the same expressions, so the same bits): straight
+        # (s0, s1, 0, x0, y0, h0, cos h0, sin h0); arc (s0, s1, κ, cx, cy, 1/κ, mid heading, mid s, trusted |l|)
+        self._proj: list[tuple[float, float, float, float, float, float, float, float, float]] = [
+            (s0, s1, 0.0, x0, y0, h0, math.cos(h0), math.sin(h0), 0.0) if kappa == 0.0 else
+            (s0, s1, kappa, cx, cy, 1.0 / kappa, h0 + 0.5 * kappa * (s1 - s0), 0.5 * (s0 + s1),
+             min(0.5 / abs(kappa), _BAND))
+            for s0, s1, kappa, x0, y0, h0, cx, cy in self._pieces]
+        half = 0.5 * config.lane_width
+        self._paved = (-half, 3.0 * half)       # paved lanes [m]: off_road_extent
+        self._edges = (-half - config.shoulder_width, 3.0 * half + config.shoulder_width)   # road_departure_extent
         self._kappa_array = np.array([p[2] for p in self._pieces])      # for curvature_profile
         self._s0_array = np.array(self._s0)
         self.is_straight = all(p[2] == 0.0 for p in self._pieces)
@@ -150,13 +160,14 @@ class TwoWayRoad:
         (outside all pieces: the nearest extension). Valid within the road band (|l| < the smallest radius).
         """
         if self._single:
-            return self._project(self._pieces[0], x, y)[:3]
+            s, l, h, _ = self._project(self._proj[0], x, y)
+            return s, l, h
         # Within the road band the projection is unique (radii ≥ 2 × the band): try the last piece first.
-        hit = self._project(self._pieces[self._hint], x, y)
+        hit = self._project(self._proj[self._hint], x, y)
         if hit[3] == 0.0:
             return hit[:3]
         best = hit
-        for i, p in enumerate(self._pieces):
+        for i, p in enumerate(self._proj):
             cand = self._project(p, x, y)
             if cand[3] < best[3] or (cand[3] == best[3] and abs(cand[1]) < abs(best[1])):
                 best = cand
@@ -165,30 +176,29 @@ class TwoWayRoad:
 
     @staticmethod
     def _project(p: tuple[float, ...], x: float, y: float) -> tuple[float, float, float, float]:
-        """(s, l, heading, miss) of (x, y) on piece p; miss = how far the projection falls outside it [m]."""
-        s0, s1, kappa, x0, y0, h0, cx, cy = p
-        if kappa == 0.0:
-            c, sn = math.cos(h0), math.sin(h0)
+        """(s, l, heading, miss) of (x, y) on piece p (an entry of ``_proj``); miss = how far the projection falls
+        outside it [m]."""
+        if p[2] == 0.0:
+            s0, s1, _, x0, y0, h, c, sn, _ = p
             dx, dy = x - x0, y - y0
             s = s0 + dx * c + dy * sn
             l = -dx * sn + dy * c
-            h = h0
             miss = max(0.0, abs(l) - _BAND) * 1e6  # far beside a straight piece: another piece is nearer
         else:
+            s0, s1, kappa, cx, cy, inv_kappa, h_mid, s_mid, trusted = p
             dx, dy = x - cx, y - cy
             dist = math.hypot(dx, dy)
             if kappa > 0.0:
                 h = math.atan2(dx, -dy)
-                l = 1.0 / kappa - dist
+                l = inv_kappa - dist
             else:
                 h = math.atan2(-dx, dy)
-                l = dist + 1.0 / kappa
-            h_mid = h0 + 0.5 * kappa * (s1 - s0)
+                l = dist + inv_kappa
             dh = (h - h_mid + math.pi) % _TWO_PI - math.pi
             h = h_mid + dh
-            s = 0.5 * (s0 + s1) + dh / kappa
+            s = s_mid + dh / kappa
             # beyond half the radius (towards the centre or past it) the arc is not the right projection
-            miss = max(0.0, abs(l) - min(0.5 / abs(kappa), _BAND)) * 1e6
+            miss = max(0.0, abs(l) - trusted) * 1e6
         if s < s0:
             miss += s0 - s
         elif s > s1:
@@ -202,7 +212,7 @@ class TwoWayRoad:
 
     def curvature(self, s: float) -> float:
         """Curvature of the right-lane centre line at arc length s [1/m], + left."""
-        return self._pieces[self._index(s)][2]
+        return self._pieces[0 if self._single else self._index(s)][2]
 
     def curvature_profile(self, s: np.ndarray) -> np.ndarray:
         """Curvature [1/m] at each arc length of ``s`` (vectorised; for the NMPC horizon)."""
@@ -227,8 +237,8 @@ class TwoWayRoad:
 
     def off_road_extent(self, l: float, ext: float) -> bool:
         """:meth:`off_road` for a body of half extent ``ext`` across the lane [m] (:meth:`lateral_extent`)."""
-        half = 0.5 * self.lane_width
-        return l - ext < -half or l + ext > 3.0 * half
+        lo, hi = self._paved
+        return l - ext < lo or l + ext > hi
 
     def road_departure(self, l: float, heading_err: float, length: float, width: float) -> bool:
         """True if the whole body is beyond the road edge (paved lanes + shoulder) on either side.
@@ -240,9 +250,8 @@ class TwoWayRoad:
 
     def road_departure_extent(self, l: float, ext: float) -> bool:
         """:meth:`road_departure` for a body of half extent ``ext`` across the lane [m]."""
-        half = 0.5 * self.lane_width
-        edge = self.config.shoulder_width
-        return l + ext < -half - edge or l - ext > 3.0 * half + edge
+        lo, hi = self._edges
+        return l + ext < lo or l - ext > hi
 
     # ------------------------------------------------------------------ highway-env (rendering only)
     @property

@@ -118,32 +118,37 @@ class World:
         lead_band = hwa + self.LEAD_MARGIN
         vis = self.spec.visibility
         near = self.EXACT_WITHIN
-        dtcs, ttcs = [], []
+        dtcs: list[float] = []
+        ttcs: list[float] = []
         crashed = False
         dtc = ttc_min = _INF
         lead_gap, lead_speed, dtc_lead = _INF, 0.0, _INF
         onc_ds, onc_gap, onc_close, onc_vis, ttc_onc, dtc_onc = _INF, _INF, 0.0, 0.0, _INF, _INF
         dtc_moto, moto_e_y = _INF, _INF
+        hypot = math.hypot
         for u in self.users:
-            vsu = u.direction * u.speed
-            vl = u.vl
+            us, ul, speed, vl, direction = u.s, u.l, u.speed, u.vl, u.direction
+            vsu = direction * speed
             hlb, hwb = 0.5 * u.length, 0.5 * u.width
-            if vl == 0.0:
-                cb, sb = (1.0 if vsu >= 0.0 else -1.0), 0.0
+            if vl == 0.0:       # heading along the road (cos, sin) = (±1, 0): its box is its body
                 exb, eyb = hlb, hwb
             else:
-                hyp = math.hypot(vsu, vl)
+                hyp = hypot(vsu, vl)
                 cb, sb = vsu / hyp, vl / hyp
                 acb, asb = abs(cb), abs(sb)
                 exb, eyb = hlb * acb + hwb * asb, hlb * asb + hwb * acb
-            ds = u.s - ego_s
-            dl = u.l - ego_l
-            gx = (ds if ds >= 0.0 else -ds) - exa - exb
-            gy = (dl if dl >= 0.0 else -dl) - eya - eyb
+            ds = us - ego_s
+            dl = ul - ego_l
+            ads = ds if ds >= 0.0 else -ds
+            adl = dl if dl >= 0.0 else -dl
+            gx = ads - exa - exb
+            gy = adl - eya - eyb
             if gx > near or gy > near:
-                d = math.hypot(gx if gx > 0.0 else 0.0, gy if gy > 0.0 else 0.0)
+                d = hypot(gx if gx > 0.0 else 0.0, gy if gy > 0.0 else 0.0)
             else:
-                d = separation_cs(ego_s, ego_l, ca, sa, hla, hwa, u.s, u.l, cb, sb, hlb, hwb)
+                if vl == 0.0:
+                    cb, sb = (1.0 if vsu >= 0.0 else -1.0), 0.0
+                d = separation_cs(ego_s, ego_l, ca, sa, hla, hwa, us, ul, cb, sb, hlb, hwb)
             if gy >= 0.0:
                 tt = _INF
             elif gx <= 0.0:
@@ -153,25 +158,25 @@ class World:
                 tt = gx / closing if closing > 0.0 else _INF
             dtcs.append(d)
             ttcs.append(tt)
-            if d == 0.0:
-                crashed = True
             if d < dtc:
                 dtc = d
+                if d == 0.0:
+                    crashed = True
             if tt < ttc_min:
                 ttc_min = tt
-            if u.direction == 1:
-                if ds > 0.0 and abs(u.l - ego_l) < lead_band + 0.5 * u.width:
+            if direction == 1:
+                if ds > 0.0 and adl < lead_band + hwb:
                     g = ds - hla - hlb
                     if g < lead_gap:
-                        lead_gap, lead_speed, dtc_lead = g, u.speed, d
+                        lead_gap, lead_speed, dtc_lead = g, speed, d
             elif u.kind == "car":
                 if d < dtc_onc:
                     dtc_onc = d
                 if 0.0 < ds < onc_ds:
-                    onc_ds, onc_gap, onc_close = ds, ds - hla - hlb, ego_speed + u.speed
+                    onc_ds, onc_gap, onc_close = ds, ds - hla - hlb, ego_speed + speed
                     onc_vis, ttc_onc = (1.0 if d <= vis else 0.0), tt
             else:
-                dtc_moto, moto_e_y = d, u.l
+                dtc_moto, moto_e_y = d, ul
         self.dtcs, self.ttcs = dtcs, ttcs
         self.crashed = crashed
         self.dtc, self.ttc = dtc, ttc_min
@@ -184,6 +189,8 @@ class World:
 
     # ---------------------------------------------------------------- perception
     def _within(self, distance: float) -> list[tuple[float, float, float, float, float]]:
+        if not self.dtc <= distance:        # dtc = min(dtcs): nobody within (the usual case in fog)
+            return []
         ego_s, ego_v = self.ego.s, self.ego.speed
         out = [(u.s - ego_s, u.l, u.direction * u.speed - ego_v, u.vl, u.length)
                for u, d in zip(self.users, self.dtcs, strict=True) if d <= distance]
