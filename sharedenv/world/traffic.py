@@ -106,21 +106,24 @@ class Truck(RoadUser):
         self.half_lane = 0.5 * lane_width
 
     def advance(self, dt: float, t: float, others: list[RoadUser]) -> None:
-        if self.idm is None:
+        idm = self.idm
+        if idm is None:
             self.s += self.speed * dt
             return
         gap, v_lead = math.inf, 0.0
         half_lane = self.half_lane
+        s, l, speed, length = self.s, self.l, self.speed, self.length
         for o in others:
             # only same-direction users overlapping its lane: an invading oncoming motorcycle is ignored
-            if o is self or o.direction != 1 or abs(o.l - self.l) > half_lane + 0.5 * o.width:
+            if o.direction != 1 or o is self or abs(o.l - l) > half_lane + 0.5 * o.width:
                 continue
-            g = o.s - self.s - 0.5 * (o.length + self.length)
-            if o.s > self.s and g < gap:
+            o_s = o.s
+            g = o_s - s - 0.5 * (o.length + length)
+            if o_s > s and g < gap:
                 gap, v_lead = g, o.speed
-        a = self.idm.acceleration(self.speed, gap, v_lead)
-        v_new = max(0.0, self.speed + a * dt)
-        self.s += 0.5 * (self.speed + v_new) * dt
+        a = idm.acceleration(speed, gap, v_lead)
+        v_new = max(0.0, speed + a * dt)
+        self.s = s + 0.5 * (speed + v_new) * dt
         self.speed = v_new
 
 

@@ -252,7 +252,8 @@ class World:
         """The values of :attr:`LOG_FIELDS` as floats."""
         return (self.lead_gap, self.lead_speed, self.oncoming_gap, self.oncoming_closing_speed,
                 self.oncoming_visible, self.ttc, self.ttc_oncoming, self.dtc, self.dtc_oncoming, self.dtc_moto,
-                self.dtc_lead, self.moto_e_y, float(self.crashed), float(self.off_road), float(self.road_departure))
+                self.dtc_lead, self.moto_e_y, 1.0 if self.crashed else 0.0, 1.0 if self.off_road else 0.0,
+                1.0 if self.road_departure else 0.0)
 
     def row(self) -> dict[str, float]:
         """The world's log columns (sharedenv.episode_log.LOG_COLUMNS) as floats, by name."""
