@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any, ClassVar, SupportsFloat
 
 import gymnasium as gym
@@ -101,7 +101,7 @@ def _e_y_rate(vx: float, vy: float, e_psi: float) -> float:
     return vx * math.sin(e_psi) + vy * math.cos(e_psi)
 
 
-def _clamped(values: Sequence[float], lows: list[float], highs: list[float]) -> list[float]:
+def _clamped(values: list[float], lows: list[float], highs: list[float]) -> list[float]:
     """``values`` clamped to [low, high] element-wise (NaN passes): plain Python beats np.clip for a few floats."""
     return [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(values, lows, highs, strict=True)]
 
@@ -241,17 +241,14 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 if self._pedal_mode else 1,), dtype=np.float32)
         low, high = ob.observation_bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self._ego_bounds = (low[:ob.N_EGO].tolist(), high[:ob.N_EGO].tolist())
-        # per vehicle slot: the bounds of (ds, l, dv, vl, length), the "present" flag and an empty slot, clamped
-        self._slot_bounds: list[tuple[list[float], list[float], float]] = []
-        empty: list[list[float]] = []
-        for k in range(ob.N_VEHICLE_SLOTS):
-            i = ob.slot(k, "present")
-            lo, hi = low[i:i + ob.SLOT_SIZE].tolist(), high[i:i + ob.SLOT_SIZE].tolist()
-            self._slot_bounds.append((lo[1:], hi[1:], _clamped([1.0], lo[:1], hi[:1])[0]))
-            empty.append(_clamped([0.0] * ob.SLOT_SIZE, lo, hi))
-        # the empty slots k..N-1 in one list, for k = 0..N (k vehicles seen)
-        self._slot_tails = [[v for e in empty[k:] for v in e] for k in range(ob.N_VEHICLE_SLOTS + 1)]
+        # with k vehicles seen (k = 0..N_VEHICLE_SLOTS): the bounds of the first N_EGO + k·SLOT_SIZE entries and the
+        # empty slots after them, clamped once
+        lows, highs = low.tolist(), high.tolist()
+        self._obs_parts: list[tuple[list[float], list[float], list[float]]] = []
+        for k in range(ob.N_VEHICLE_SLOTS + 1):
+            n_used = ob.N_EGO + k * ob.SLOT_SIZE
+            empty = _clamped([0.0] * (ob.OBS_SIZE - n_used), lows[n_used:], highs[n_used:])
+            self._obs_parts.append((lows[:n_used], highs[:n_used], empty))
         self._dt = self.plant_config.rates.control_dt
         n = self._horizon = self.nmpc_config.N
         self._authority_max = self.nmpc_config.authority_max
@@ -508,14 +505,15 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         assert world is not None
         road = world.road
         s = self._s
-        obs = _clamped([self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor,
-                        road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW), self._visibility],
-                       *self._ego_bounds)
+        obs = [self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor,
+               road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW), self._visibility]
         seen = world.perceived()[:ob.N_VEHICLE_SLOTS]
-        for vehicle, (lo, hi, present) in zip(seen, self._slot_bounds, strict=False):
-            obs.append(present)
-            obs.extend(_clamped(vehicle, lo, hi))
-        obs.extend(self._slot_tails[len(seen)])
+        for vehicle in seen:
+            obs.append(1.0)
+            obs.extend(vehicle)
+        lows, highs, empty = self._obs_parts[len(seen)]
+        obs = _clamped(obs, lows, highs)
+        obs.extend(empty)
         return np.array(obs, dtype=np.float32)
 
     def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:
@@ -524,7 +522,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         rc = self.reward_config
         lw = world.road.lane_width
         e_y = self._e_y
-        d_lane = min(abs(e_y), abs(e_y - lw))
+        d_right, d_left = abs(e_y), abs(e_y - lw)
+        d_lane = d_left if d_left < d_right else d_right      # min(d_right, d_left)
         completed = 0.0
         if e_y > 0.5 * lw:
             self._overtaking = True
@@ -537,9 +536,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             "progress": rc.w_progress * ds / self._progress_scale,
             "lane": -rc.w_lane * d_lane * d_lane,
             "effort": -rc.w_effort * (torque_driver / self._effort_scale) ** 2,
-            "off_road": -rc.w_offroad * float(world.off_road),
+            "off_road": -rc.w_offroad * (1.0 if world.off_road else 0.0),
             "overtake": rc.w_overtake * completed,
-            "crash": -rc.w_crash * float(terminated),
+            "crash": -rc.w_crash * (1.0 if terminated else 0.0),
         }
         return sum(terms.values()), terms         # a float: every term is one
 

@@ -189,11 +189,13 @@ class World:
 
     # ---------------------------------------------------------------- perception
     def _within(self, distance: float) -> list[tuple[float, float, float, float, float]]:
-        if not self.dtc <= distance:        # dtc = min(dtcs): nobody within (the usual case in fog)
-            return []
+        out: list[tuple[float, float, float, float, float]] = []
+        if not self.dtc <= distance:        # dtc = min(dtcs): nobody within
+            return out
         ego_s, ego_v = self.ego.s, self.ego.speed
-        out = [(u.s - ego_s, u.l, u.direction * u.speed - ego_v, u.vl, u.length)
-               for u, d in zip(self.users, self.dtcs, strict=True) if d <= distance]
+        for u, d in zip(self.users, self.dtcs, strict=True):
+            if d <= distance:
+                out.append((u.s - ego_s, u.l, u.direction * u.speed - ego_v, u.vl, u.length))
         if len(out) > 1:
             out.sort(key=_abs_ds)
         return out
