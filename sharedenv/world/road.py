@@ -183,7 +183,8 @@ class TwoWayRoad:
             dx, dy = x - x0, y - y0
             s = s0 + dx * c + dy * sn
             l = -dx * sn + dy * c
-            miss = max(0.0, abs(l) - _BAND) * 1e6  # far beside a straight piece: another piece is nearer
+            beside = abs(l) - _BAND
+            miss = (beside if beside > 0.0 else 0.0) * 1e6  # far beside a straight piece: another piece is nearer
         else:
             s0, s1, kappa, cx, cy, inv_kappa, h_mid, s_mid, trusted = p
             dx, dy = x - cx, y - cy
@@ -198,7 +199,8 @@ class TwoWayRoad:
             h = h_mid + dh
             s = s_mid + dh / kappa
             # beyond half the radius (towards the centre or past it) the arc is not the right projection
-            miss = max(0.0, abs(l) - trusted) * 1e6
+            beside = abs(l) - trusted
+            miss = (beside if beside > 0.0 else 0.0) * 1e6
         if s < s0:
             miss += s0 - s
         elif s > s1:

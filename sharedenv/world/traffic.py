@@ -90,8 +90,9 @@ class IdmParams:
         if gap == math.inf:
             return self.a_max * free
         dyn = v * (v - v_lead) / (2.0 * math.sqrt(self.a_max * self.b_comf))
-        s_star = self.s0 + max(0.0, v * self.time_gap + dyn)
-        return self.a_max * (free - (s_star / max(gap, 0.1)) ** 2)
+        s_dyn = v * self.time_gap + dyn
+        s_star = self.s0 + (s_dyn if s_dyn > 0.0 else 0.0)     # max(0, ·) and max(gap, 0.1) without the calls
+        return self.a_max * (free - (s_star / (0.1 if 0.1 > gap else gap)) ** 2)
 
 
 class Truck(RoadUser):
@@ -122,7 +123,9 @@ class Truck(RoadUser):
             if o_s > s and g < gap:
                 gap, v_lead = g, o.speed
         a = idm.acceleration(speed, gap, v_lead)
-        v_new = max(0.0, speed + a * dt)
+        v_new = speed + a * dt
+        if not v_new > 0.0:
+            v_new = 0.0
         self.s = s + 0.5 * (speed + v_new) * dt
         self.speed = v_new
 
