@@ -68,6 +68,8 @@ LOG_COLUMNS: dict[str, str] = {
 
 MODE_CODES: dict[str, int] = {"assist": 0, "intervene": 1, "manual": 2, "evade": 3}
 
+_N_COLUMNS = len(LOG_COLUMNS)
+
 _NONREPRODUCIBLE = ("nmpc_ms",)
 
 _MAY_BE_INF = frozenset(k for k, doc in LOG_COLUMNS.items() if "inf" in doc) | {"dtc", "ey_upper_min"}
@@ -98,8 +100,8 @@ class EpisodeLog:
 
     def append_values(self, values: tuple[float, ...]) -> None:
         """Append one step given as floats in LOG_COLUMNS order (the env's fast path; only the length is checked)."""
-        if len(values) != len(LOG_COLUMNS):
-            raise ValueError(f"EpisodeLog.append_values: {len(values)} values, expected {len(LOG_COLUMNS)}")
+        if len(values) != _N_COLUMNS:
+            raise ValueError(f"EpisodeLog.append_values: {len(values)} values, expected {_N_COLUMNS}")
         self._rows.append(values)
         self._arrays = None
 

@@ -60,11 +60,12 @@ INFO_KEYS: tuple[str, ...] = (
 _TWO_PI = 2.0 * math.pi
 _DIVERGED = 1e6
 """Largest Euclidean norm of the plant state (positions [m], speeds [m/s], angles [rad], ...) still called
-healthy; checked as a squared norm (one dot product: NaN or inf fail the comparison too)."""
+healthy; decided as a squared norm (one dot product: NaN or inf fail the comparison too)."""
 _DIVERGED_SQ = _DIVERGED * _DIVERGED
 _HEALTHY_NORM = _DIVERGED * (1.0 - 1e-9)
-"""A Euclidean norm (math.hypot, within an ulp) this far below ``_DIVERGED`` proves the squared norm (a dot product,
-rounding ≈ 1e-15) below ``_DIVERGED_SQ``: the cheap test passes healthy states, the squared norm decides the rest."""
+"""A norm by math.hypot (error under 1 ulp) below this proves the dot product (relative rounding ≈ 1e-15 for 13
+squares) below ``_DIVERGED_SQ``: the cheaper pre-test passes healthy states, the dot product decides every other
+one, so the outcome is the dot product's in every case."""
 _MODE_VALUES = {mode: float(code) for mode, code in MODE_CODES.items()}
 """The log's ``mode`` column value of each mode label."""
 
