@@ -400,6 +400,33 @@ def test_property_nan_in_batch_names_the_input(which: int, index: int) -> None:
         fuzzy_authority(*cols)
 
 
+def test_of_floats_builds_the_constructors_context_and_falls_back_to_its_checks() -> None:
+    args = (1.5, 0.25, -0.1, INF, 0.0, -0.0)
+    fast = ArbitrationContext.of_floats(*args, None, (), N)
+    assert fast == ArbitrationContext(*args, horizon=N) and repr(fast) == repr(ArbitrationContext(*args, horizon=N))
+    assert math.copysign(1.0, fast.torque_driver) == -1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.t = 2.0  # type: ignore[misc]
+    slow = ArbitrationContext.of_floats(np.float32(1.5), 0, -0.1, INF, 0.0, 0.0, None, (), N)  # type: ignore[arg-type]
+    assert type(slow.t) is float and type(slow.e_y) is float              # converted by the constructor
+    with pytest.raises(ValueError, match="ArbitrationContext.e_y_rate"):
+        ArbitrationContext.of_floats(0.0, 0.0, math.nan, INF, 0.0, 0.0, None, (), N)
+    with pytest.raises(ValueError, match="dtc_oncoming"):
+        ArbitrationContext.of_floats(0.0, 0.0, 0.0, -INF, 0.0, 0.0, None, (), N)
+    with pytest.raises(ValueError, match="ego_prediction"):
+        ArbitrationContext.of_floats(0.0, 0.0, 0.0, INF, 0.0, 0.0, np.zeros((N, 2)), (), N)
+
+
+def test_repeated_decisions_are_one_shared_object_that_keeps_the_sign_of_zero() -> None:
+    manual = ManualArbitration("evasive")
+    assert manual.decide(ctx()) is manual.decide(ctx(e_y=1.0))
+    assert manual.decide(ctx(horizon=10)).ey_upper.shape == (11,)
+    plus, minus = FixedAuthority(0.0).decide(ctx()), FixedAuthority(-0.0).decide(ctx())
+    assert math.copysign(1.0, plus.authority) == 1.0 and math.copysign(1.0, minus.authority) == -1.0
+    rules = RulesArbitration()
+    assert rules.decide(ctx()) is rules.decide(ctx(t=1.0)) and rules.decide(ctx()).mode == "assist"
+
+
 def test_predictions_validated() -> None:
     ego = np.zeros((N + 1, 2))
     with pytest.raises(ValueError, match="ego_prediction"):

@@ -8,6 +8,7 @@ one line with exit code 2; requests that would run for days are refused; shipped
 
 from __future__ import annotations
 
+import math
 import stat
 from pathlib import Path
 from types import SimpleNamespace
@@ -66,6 +67,25 @@ def test_a_non_finite_plant_state_ends_the_episode_as_a_numerical_failure_not_a_
     env.plant.advance = advance               # type: ignore[method-assign]
     env.reset(seed=3)                         # the env is usable again
     assert np.isfinite(env.step(np.zeros(1, dtype=np.float32))[0]).all()
+
+
+def test_the_health_pre_test_never_disagrees_with_the_squared_norm() -> None:
+    """``math.hypot`` below _HEALTHY_NORM passes a state only when the dot product does; near the limit, at it and
+    beyond (NaN, inf) the dot product decides, so the episode ends exactly where it always did."""
+    from sharedenv.envs import shared_control as sc
+
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 1e3, 2.7e5, sc._DIVERGED * (1.0 - 1e-9), sc._DIVERGED, sc._DIVERGED * (1.0 + 1e-15), 1e300):
+        for _ in range(200):
+            x = rng.standard_normal(13)
+            x *= scale / np.linalg.norm(x)
+            pre = math.hypot(*x.tolist()) < sc._HEALTHY_NORM
+            dot = bool(x.dot(x) < sc._DIVERGED_SQ)
+            assert (pre or dot) == dot, scale      # the step's test: the pre-test passes only what the dot does
+    for bad in (math.nan, math.inf):
+        x = np.zeros(13)
+        x[4] = bad
+        assert not math.hypot(*x.tolist()) < sc._HEALTHY_NORM
 
 
 def test_a_healthy_episode_is_not_diverged() -> None:
