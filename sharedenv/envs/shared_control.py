@@ -314,6 +314,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         })
         # per-episode constants of the step (the same expressions the step evaluated each time)
         self._t_last = spec.duration - 1e-9
+        pieces = road.pieces
+        self._one_curvature = pieces[0][2] if len(pieces) == 1 else None    # a one-piece road: its curvature
         self._visibility = spec.visibility
         self._set_speed = spec.acc_set_speed
         self._progress_scale = spec.acc_set_speed * self._dt
@@ -504,10 +506,14 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         """The observation (sharedenv.observation) clamped to the observation space; ``st`` = the plant state."""
         world = self.world
         assert world is not None
-        road = world.road
-        s = self._s
-        obs = [self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor,
-               road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW), self._visibility]
+        one = self._one_curvature
+        if one is None:
+            road, s = world.road, self._s
+            near, far = road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW)
+        else:
+            near = far = one
+        obs = [self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor, near, far,
+               self._visibility]
         seen = world.perceived()[:ob.N_VEHICLE_SLOTS]
         for vehicle in seen:
             obs.append(1.0)
@@ -567,8 +573,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episode_log.append_values((
             self._t, self._s, self._e_y, self._e_psi, st[IVX], st[IVY], st[IR], st[ITHETA], st[IOMEGA], lam, t_end,
             (t_end - t_start) / self._dt, self._torque_motor, self._torque_driver, _MODE_VALUES[decision.mode],
-            upper_min, float(status), solve_ms,
-        ) + w.log_values() + (a, pedal, reward))
+            upper_min, float(status), solve_ms, *w.log_values(), a, pedal, reward))
 
     def episode_summary(self) -> dict[str, Any]:
         """The episode's KPIs (sharedenv.kpi) plus ``r`` (return) and ``l`` (length); ``info["kpis"]`` at the end."""
