@@ -90,8 +90,9 @@ class IdmParams:
         if gap == math.inf:
             return self.a_max * free
         dyn = v * (v - v_lead) / (2.0 * math.sqrt(self.a_max * self.b_comf))
-        s_star = self.s0 + max(0.0, v * self.time_gap + dyn)
-        return self.a_max * (free - (s_star / max(gap, 0.1)) ** 2)
+        s_dyn = v * self.time_gap + dyn
+        s_star = self.s0 + (s_dyn if s_dyn > 0.0 else 0.0)     # max(0, ·) and max(gap, 0.1) without the calls
+        return self.a_max * (free - (s_star / (0.1 if 0.1 > gap else gap)) ** 2)
 
 
 class Truck(RoadUser):
@@ -106,21 +107,26 @@ class Truck(RoadUser):
         self.half_lane = 0.5 * lane_width
 
     def advance(self, dt: float, t: float, others: list[RoadUser]) -> None:
-        if self.idm is None:
+        idm = self.idm
+        if idm is None:
             self.s += self.speed * dt
             return
         gap, v_lead = math.inf, 0.0
         half_lane = self.half_lane
+        s, l, speed, length = self.s, self.l, self.speed, self.length
         for o in others:
             # only same-direction users overlapping its lane: an invading oncoming motorcycle is ignored
-            if o is self or o.direction != 1 or abs(o.l - self.l) > half_lane + 0.5 * o.width:
+            if o.direction != 1 or o is self or abs(o.l - l) > half_lane + 0.5 * o.width:
                 continue
-            g = o.s - self.s - 0.5 * (o.length + self.length)
-            if o.s > self.s and g < gap:
+            o_s = o.s
+            g = o_s - s - 0.5 * (o.length + length)
+            if o_s > s and g < gap:
                 gap, v_lead = g, o.speed
-        a = self.idm.acceleration(self.speed, gap, v_lead)
-        v_new = max(0.0, self.speed + a * dt)
-        self.s += 0.5 * (self.speed + v_new) * dt
+        a = idm.acceleration(speed, gap, v_lead)
+        v_new = speed + a * dt
+        if not v_new > 0.0:
+            v_new = 0.0
+        self.s = s + 0.5 * (speed + v_new) * dt
         self.speed = v_new
 
 
