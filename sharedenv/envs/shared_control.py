@@ -257,6 +257,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._renderer: Any = None
         self._upper_cache: tuple[Any, float] = (None, 0.0)
         self.world: World | None = None
+        self._arm_meta: tuple[ArmParams, dict[str, Any]] | None = None
         self.episode_log = EpisodeLog()
         self._started = False
 
@@ -310,7 +311,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             "env": f"sharedenv/{type(self).__name__.removesuffix('Env')}-{ENV_VERSION}",
             "use_case": self.use_case, "scenario": cfg.name, "arbitration": self.arbitration_name,
             "action_mode": self.action_mode, "seed": seed, "spec": spec.to_dict(),
-            "driver_arm": to_mapping(self.plant_config.arm), "nmpc_backend": self.nmpc.backend,
+            "driver_arm": self._arm_mapping(), "nmpc_backend": self.nmpc.backend,
         })
         # per-episode constants of the step (the same expressions the step evaluated each time)
         self._t_last = spec.duration - 1e-9
@@ -326,6 +327,14 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode == "human":
             self.render()
         return self._observation(st), info
+
+    def _arm_mapping(self) -> dict[str, Any]:
+        """The episode's arm impedance for the log meta (a fresh dict; converted once per arm)."""
+        arm = self.plant_config.arm
+        cached = self._arm_meta
+        if cached is None or cached[0] is not arm:
+            cached = self._arm_meta = (arm, to_mapping(arm))
+        return dict(cached[1])
 
     # ------------------------------------------------------------------------------------------------ step
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:

@@ -82,11 +82,17 @@ class EpisodeSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-ready dict: tuples become lists, nan (absent truck / motorcycle) becomes None."""
-        def plain(v: Any) -> Any:
-            if isinstance(v, tuple):
-                return [plain(x) for x in v]
-            return None if isinstance(v, float) and math.isnan(v) else v
-        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        return {name: _plain(getattr(self, name)) for name in _SPEC_FIELDS}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return None if isinstance(v, float) and math.isnan(v) else v
+
+
+_SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeSpec))
+"""The field names of :class:`EpisodeSpec` in declaration order (its ``to_dict`` keys), read once."""
 
 
 def overtake_duration(gap: float, truck_length: float, ego_length: float, v_truck: float,
@@ -162,8 +168,10 @@ def sample_episode(config: ScenarioConfig, rng: np.random.Generator, ego_length:
     t_end = max([c.duration, moto_meet, *meets, 0.0])
     ego_nom = _nominal_ego(c, c.ego.s0, ego_speed0, truck_s0, truck_speed, t_truck.length, ego_length, t_end)
 
+    times = np.arange(len(ego_nom)) * 0.05
+
     def ego_at(t: float) -> float:
-        return float(np.interp(t, np.arange(len(ego_nom)) * 0.05, ego_nom))
+        return float(np.interp(t, times, ego_nom))
 
     onc_s0 = tuple(ego_at(t) + 0.5 * (ego_length + c.oncoming.length) + v * t
                    for t, v in zip(meets, speeds, strict=True))
