@@ -58,8 +58,8 @@ from sharedenv.drivers.scripted import DriverParams, ScriptedDriver
 from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, delay_steps
 from sharedenv.validation import ConfigError, check_fields, ranged
 
-__all__ = ["ADAM_FOREACH", "ImitationParams", "Demonstrations", "collect", "action_weights", "clone", "fit_value",
-           "pretrain"]
+__all__ = ["ADAM_FOREACH", "ImitationParams", "Demonstrations", "LeanPolicy", "collect", "action_weights", "clone",
+           "fit_value", "pretrain"]
 
 ADAM_FOREACH: dict[str, Any] = {"foreach": True}
 """Adam keyword arguments of every optimizer of the training code (cloning, value fit, PPO, SAC): the
@@ -329,8 +329,9 @@ def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, genera
                      len(obs), params.value_epochs, params.batch_size, generator)
 
 
-class _Percept:
-    """The policy as a learner of :func:`collect` (it is given the scaled, delayed percept).
+class LeanPolicy:
+    """An SB3 policy's deterministic actions at less cost: the learner of :func:`collect` (given the scaled,
+    delayed percept) and the driving and evaluated policy of ``sharedenv train-arbitration``.
 
     A PPO policy is evaluated as its Gaussian mean clipped to the action space, which is what its
     ``predict(deterministic=True)`` returns bit for bit, without SB3's per-call preprocessing (≈ 2.5× cheaper
@@ -396,7 +397,7 @@ def pretrain(policy: Any, env: Any, drivers: Sequence[DriverParams], params: Imi
                "loss": clone(policy, data, params, generator)}]
     for r in range(1, params.dagger_rounds + 1):
         policy.set_training_mode(False)
-        last, new = one_round(r, _Percept(policy))
+        last, new = one_round(r, LeanPolicy(policy))
         policy.set_training_mode(True)
         data.extend(new)
         rounds.append({"round": r, "episodes": new.episodes, "samples": data.steps,

@@ -53,6 +53,7 @@ from sharedenv.drivers.imitation import (
     ADAM_FOREACH,
     Demonstrations,
     ImitationParams,
+    LeanPolicy,
     _discounted,
     _episode_seed,
     clone,
@@ -186,12 +187,13 @@ def teacher_init(policy: Any, env: ArbitrationEnv, params: ImitationParams, seed
     data = Demonstrations()
     rounds = []
     last = data
+    lean = LeanPolicy(policy)                 # policy.predict(obs, deterministic=True)'s actions, bit for bit
     for r in range(params.dagger_rounds + 1):
         policy.set_training_mode(False)
         if r == 0:
             act: Act = lambda _, label: label                                           # noqa: E731
         else:
-            act = lambda obs, _: policy.predict(obs, deterministic=True)[0]             # noqa: E731
+            act = lambda obs, _: lean.predict(obs)[0]                                   # noqa: E731
         seeds = [_episode_seed(seed, r, 0, e) for e in range(params.episodes)]
         last, summary = _rollouts(env, seeds, act, teacher, params.gamma, reward_scale)
         data.extend(last)
@@ -232,7 +234,8 @@ def train_arbitration(config: ArbitrationTrainConfig, out: str | Path | None = N
                 seed=config.seed, device="cpu", verbose=0)
     eval_env = _env(config)
     seeds = list(range(config.eval_seed, config.eval_seed + config.eval_episodes))
-    deterministic = lambda o: model.predict(o, deterministic=True)[0]                  # noqa: E731
+    lean = LeanPolicy(model.policy)           # model.predict(o, deterministic=True)'s actions, bit for bit
+    deterministic = lambda o: lean.predict(o)[0]                                        # noqa: E731
     evaluation: dict[str, Any] = {"population": config.population}
     wall0, cpu0 = time.perf_counter(), time.process_time()
     init = None

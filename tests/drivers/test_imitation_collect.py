@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import sharedenv  # noqa: E402,F401
-from sharedenv.drivers.imitation import Demonstrations, _Percept, collect  # noqa: E402
+from sharedenv.drivers.imitation import Demonstrations, LeanPolicy, collect  # noqa: E402
 from sharedenv.drivers.population import scripted_population  # noqa: E402
 from sharedenv.drivers.train import load_config, make_raw_env, train  # noqa: E402
 
@@ -67,7 +67,7 @@ def test_lean_policy_call_is_sb3_predict_bit_for_bit() -> None:
     env = make_raw_env(_config())
     policy = PPO("MlpPolicy", env, seed=3, policy_kwargs={"net_arch": [32, 32]}).policy
     policy.set_training_mode(False)
-    lean = _Percept(policy)
+    lean = LeanPolicy(policy)
     rng = np.random.default_rng(0)
     percepts = rng.normal(scale=3.0, size=(40, env.observation_space.shape[0])).astype(np.float32)
     for p in percepts:                               # large inputs: some actions are clipped to the bounds
