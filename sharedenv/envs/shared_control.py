@@ -316,7 +316,11 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         # per-episode constants of the step (the same expressions the step evaluated each time)
         self._t_last = spec.duration - 1e-9
         pieces = road.pieces
-        self._one_curvature = pieces[0][2] if len(pieces) == 1 else None    # a one-piece road: its curvature
+        self._one_curvature = one = pieces[0][2] if len(pieces) == 1 else None   # a one-piece road: its curvature
+        self._stage_curvature: np.ndarray | None = None     # and then the NMPC stages' (the values of
+        if one is not None:                                   # road.curvature_profile), read-only
+            self._stage_curvature = np.full(self._horizon + 1, one)
+            self._stage_curvature.flags.writeable = False
         self._visibility = spec.visibility
         self._set_speed = spec.acc_set_speed
         self._progress_scale = spec.acc_set_speed * self._dt
@@ -380,7 +384,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         problem = None
         if lam > 0.0 or t_start != 0.0:
             x0 = lane_local_state(e_y, e_psi, vx, vy, st[IR], st[ITHETA], st[IOMEGA], t_start)
-            curvature = world.road.curvature_profile(self._s + vx * self._stage_times)
+            curvature = self._stage_curvature
+            if curvature is None:
+                curvature = world.road.curvature_profile(self._s + vx * self._stage_times)
             problem = (x0, lam, decision.ey_upper, self._corridor_lower(decision.ey_lower, vx), curvature)
         return a, pedal, clipped, decision, lam, t_start, vx, problem
 

@@ -417,6 +417,26 @@ def test_of_floats_builds_the_constructors_context_and_falls_back_to_its_checks(
         ArbitrationContext.of_floats(0.0, 0.0, 0.0, INF, 0.0, 0.0, np.zeros((N, 2)), (), N)
 
 
+def test_of_floats_with_predictions_matches_the_constructor_and_keeps_its_errors() -> None:
+    ego, moto = np.arange(2.0 * (N + 1)).reshape(N + 1, 2), np.full((N + 1, 2), 40.0)
+    args = (1.5, 0.25, -0.1, 30.0, 2.0, 0.5)
+    fast = ArbitrationContext.of_floats(*args, ego, (moto,), N)
+    slow = ArbitrationContext(*args, ego, (moto,), N)
+    assert repr(fast) == repr(slow)
+    assert fast.ego_prediction is ego and fast.others_prediction[0] is moto      # the arrays, not copies
+    for bad, name in ((np.full((N + 1, 2), math.nan), "ego_prediction"), (np.full((N + 1, 2), 1e308), None)):
+        if name is None:        # a finite array whose sum overflows: the element-wise check passes it
+            assert ArbitrationContext.of_floats(*args, bad, (moto,), N).ego_prediction is bad
+        else:
+            with pytest.raises(ValueError, match=name):
+                ArbitrationContext.of_floats(*args, bad, (moto,), N)
+    with pytest.raises(ValueError, match=r"others_prediction\[0\]"):
+        ArbitrationContext.of_floats(*args, ego, (np.full((N + 1, 2), math.inf),), N)
+    listed = ArbitrationContext.of_floats(*args, ego.astype(np.float32), [moto], N)  # type: ignore[arg-type]
+    assert repr(listed) == repr(slow) and type(listed.others_prediction) is tuple
+    assert listed.ego_prediction is not None and listed.ego_prediction.dtype == np.float64
+
+
 def test_repeated_decisions_are_one_shared_object_that_keeps_the_sign_of_zero() -> None:
     manual = ManualArbitration("evasive")
     assert manual.decide(ctx()) is manual.decide(ctx(e_y=1.0))

@@ -102,21 +102,31 @@ class ArbitrationContext:
                   torque_driver: float, ego_prediction: np.ndarray | None, others_prediction: tuple[np.ndarray, ...],
                   horizon: int) -> ArbitrationContext:
         """The context the constructor builds, for the env's fast path: scalars that are Python floats passing the
-        constructor's checks (finite; ``dtc_oncoming`` may be +inf), no predictions and an int horizon ≥ 1 skip
-        the per-field checks; anything else goes through the constructor (its conversions and errors)."""
-        if (ego_prediction is None and not others_prediction and type(t) is float and type(e_y) is float
-                and type(e_y_rate) is float and type(rel_speed_oncoming) is float and type(torque_driver) is float
+        constructor's checks (finite; ``dtc_oncoming`` may be +inf), predictions that are finite float64 arrays of
+        shape (horizon+1, 2) in a tuple and an int horizon ≥ 1 skip the per-field checks; anything else goes
+        through the constructor (its conversions and errors)."""
+        if (type(t) is float and type(e_y) is float and type(e_y_rate) is float
+                and type(rel_speed_oncoming) is float and type(torque_driver) is float
                 and type(dtc_oncoming) is float and type(horizon) is int and horizon >= 1
                 and math.isfinite(t + e_y + e_y_rate + rel_speed_oncoming + torque_driver)
-                and dtc_oncoming == dtc_oncoming and dtc_oncoming != -_INF):
+                and dtc_oncoming == dtc_oncoming and dtc_oncoming != -_INF and type(others_prediction) is tuple
+                and (ego_prediction is None or _plain_prediction(ego_prediction, horizon))
+                and all(_plain_prediction(o, horizon) for o in others_prediction)):
             ctx = object.__new__(cls)
             object.__setattr__(ctx, "__dict__", {
                 "t": t, "e_y": e_y, "e_y_rate": e_y_rate, "dtc_oncoming": dtc_oncoming,
-                "rel_speed_oncoming": rel_speed_oncoming, "torque_driver": torque_driver, "ego_prediction": None,
-                "others_prediction": (), "horizon": horizon})
+                "rel_speed_oncoming": rel_speed_oncoming, "torque_driver": torque_driver,
+                "ego_prediction": ego_prediction, "others_prediction": others_prediction, "horizon": horizon})
             return ctx
         return cls(t, e_y, e_y_rate, dtc_oncoming, rel_speed_oncoming, torque_driver, ego_prediction,
                    others_prediction, horizon)
+
+
+def _plain_prediction(value: Any, horizon: int) -> bool:
+    """True if ``value`` is what :func:`_finite_array` returns unchanged: a float64 array of shape (horizon+1, 2)
+    with a finite sum (so every entry finite; a sum that overflows leaves the element-wise check to it)."""
+    return (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (horizon + 1, 2)
+            and math.isfinite(value.sum()))
 
 
 @dataclasses.dataclass(frozen=True)
