@@ -426,7 +426,8 @@ def test_of_floats_with_predictions_matches_the_constructor_and_keeps_its_errors
     assert fast.ego_prediction is ego and fast.others_prediction[0] is moto      # the arrays, not copies
     for bad, name in ((np.full((N + 1, 2), math.nan), "ego_prediction"), (np.full((N + 1, 2), 1e308), None)):
         if name is None:        # a finite array whose sum overflows: the element-wise check passes it
-            assert ArbitrationContext.of_floats(*args, bad, (moto,), N).ego_prediction is bad
+            with pytest.warns(RuntimeWarning, match="overflow"):           # numpy's note on the overflowing sum
+                assert ArbitrationContext.of_floats(*args, bad, (moto,), N).ego_prediction is bad
         else:
             with pytest.raises(ValueError, match=name):
                 ArbitrationContext.of_floats(*args, bad, (moto,), N)
