@@ -464,9 +464,10 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
     try:
         model = build_model(config, venv)
         t0, c0 = time.perf_counter(), time.process_time()
+        imitation_seconds = 0.0
         if config.imitation.population:
             imitation = _pretrain(model, config, scenario, config.n_envs if vec == "native" else 1)
-        t_rl = time.perf_counter()
+            imitation_seconds = time.perf_counter() - t0
         if config.timesteps > 0:
             model.learn(total_timesteps=config.timesteps,
                         callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
@@ -476,7 +477,7 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
     finally:
         venv.close()
     result = TrainResult(model=model, config=config, seconds=seconds, evaluations=evaluations,
-                         imitation=imitation, cpu_seconds=cpu, imitation_seconds=t_rl - t0)
+                         imitation=imitation, cpu_seconds=cpu, imitation_seconds=imitation_seconds)
     if out is not None:
         result.path = save(result, out, command=command)
     return result

@@ -240,6 +240,7 @@ def test_cli_trains_saves_and_loads(tmp_path: Path) -> None:
     meta = read_metadata(out)
     assert (meta["algo"], meta["use_case"], meta["seed"], meta["reaction_time"]) == ("ppo", "corrective", 3, 0.1)
     assert meta["final_evaluation"]["episodes"] == 1 and "--seed 3" in meta["command"]
+    assert meta["imitation"] is None and meta["imitation_seconds"] == 0.0       # no imitation configured
     driver = SurrogateDriver.load(out)
     assert driver.reaction_time == 0.1 and driver.action_mode == "angle"
     action, state = driver.predict(np.zeros((1, OBS_SIZE), np.float32), deterministic=True)
