@@ -15,7 +15,9 @@ validates the file and names what is wrong in a corrupt one.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import io
 import json
 from collections.abc import Mapping
 from pathlib import Path
@@ -23,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sharedenv.files import load_npz, write_atomic
+from sharedenv.files import load_npz, npz_bytes, write_atomic
 
 __all__ = ["LOG_COLUMNS", "MODE_CODES", "EpisodeLog", "LogFormatError"]
 
@@ -85,8 +87,9 @@ class EpisodeLog:
 
     def __init__(self, meta: Mapping[str, Any] | None = None) -> None:
         self.meta: dict[str, Any] = dict(meta or {})
-        self._rows: list[tuple[float, ...]] = []
+        self._rows: list[tuple[float, ...]] | None = []
         self._arrays: dict[str, np.ndarray] | None = None
+        self._packed: _Packed | None = None     # a log that came back from a pool worker: decoded when read
 
     # ---------------------------------------------------------------- writing
     def append(self, row: Mapping[str, float]) -> None:
@@ -95,30 +98,49 @@ class EpisodeLog:
             missing = sorted(set(LOG_COLUMNS) - set(row))
             extra = sorted(set(row) - set(LOG_COLUMNS))
             raise KeyError(f"EpisodeLog.append: missing {missing}, unknown {extra}")
-        self._rows.append(tuple(float(row[k]) for k in LOG_COLUMNS))
+        rows = self._rows if self._rows is not None else self._unpacked_rows()
+        rows.append(tuple(float(row[k]) for k in LOG_COLUMNS))
         self._arrays = None
 
     def append_values(self, values: tuple[float, ...]) -> None:
         """Append one step given as floats in LOG_COLUMNS order (the env's fast path; only the length is checked)."""
         if len(values) != _N_COLUMNS:
             raise ValueError(f"EpisodeLog.append_values: {len(values)} values, expected {_N_COLUMNS}")
-        self._rows.append(values)
+        rows = self._rows if self._rows is not None else self._unpacked_rows()
+        rows.append(values)
         self._arrays = None
 
     # ---------------------------------------------------------------- reading
     def __len__(self) -> int:
-        return len(self._rows) if self._arrays is None else len(next(iter(self._arrays.values())))
+        if self._arrays is not None:
+            return len(next(iter(self._arrays.values())))
+        return len(self._rows) if self._rows is not None else self._packed.rows  # type: ignore[union-attr]
 
     @property
     def columns(self) -> dict[str, np.ndarray]:
         """All columns as float64 arrays (built once, cached until the next append)."""
         if self._arrays is None:
-            data = np.array(self._rows, dtype=np.float64).reshape(len(self._rows), len(LOG_COLUMNS))
-            self._arrays = {k: data[:, i].copy() for i, k in enumerate(LOG_COLUMNS)}
+            if self._rows is None:
+                self._arrays = _columns_of(self._packed.npz)  # type: ignore[union-attr]
+            else:
+                data = np.array(self._rows, dtype=np.float64).reshape(len(self._rows), len(LOG_COLUMNS))
+                self._arrays = {k: data[:, i].copy() for i, k in enumerate(LOG_COLUMNS)}
         return self._arrays
 
     def __getitem__(self, key: str) -> np.ndarray:
+        if self._arrays is None and self._rows is None:    # one column of a packed log: decode that one only
+            if key not in LOG_COLUMNS:
+                raise KeyError(key)
+            with np.load(io.BytesIO(self._packed.npz), allow_pickle=False) as data:  # type: ignore[union-attr]
+                return np.asarray(data[key], dtype=np.float64)
         return self.columns[key]
+
+    def _unpacked_rows(self) -> list[tuple[float, ...]]:
+        """The rows of a packed log, to append to (the packed form no longer describes the log afterwards)."""
+        cols = self.columns
+        self._rows = [tuple(r) for r in np.column_stack([cols[k] for k in LOG_COLUMNS]).tolist()]
+        self._packed = None
+        return self._rows
 
     @classmethod
     def from_columns(cls, columns: Mapping[str, Any], meta: Mapping[str, Any] | None = None,
@@ -153,25 +175,35 @@ class EpisodeLog:
 
     # ---------------------------------------------------------------- pickling (pool workers -> main process)
     def __getstate__(self) -> dict[str, Any]:
-        """Meta and the steps as one float64 block (n × len(LOG_COLUMNS)): what a pool worker sends back, a
-        fraction of the bytes of the rows' Python floats plus the cached columns (same values bit for bit)."""
-        if self._arrays is not None:
-            data = np.column_stack([self._arrays[k] for k in LOG_COLUMNS])
-        else:
-            data = np.array(self._rows, dtype=np.float64).reshape(len(self._rows), len(LOG_COLUMNS))
-        return {"meta": self.meta, "data": data}
+        """Meta, the length, the digest and the compressed .npz bytes that :meth:`save` writes: what a pool worker
+        sends back. The worker pays the compression and the digest, so the main process only writes the bytes
+        (:meth:`save`) and decodes the columns when they are read (the same values bit for bit)."""
+        packed = self._packed_now()
+        return {"meta": self.meta, "rows": packed.rows, "digest": packed.digest, "npz": packed.npz}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        data = np.asarray(state["data"], dtype=np.float64)
         self.meta = state["meta"]
-        self._rows = [tuple(row) for row in data.tolist()]
+        self._rows = None
         self._arrays = None
+        self._packed = _Packed(_meta_key(self.meta), int(state["rows"]), str(state["digest"]), bytes(state["npz"]))
+
+    def _packed_now(self) -> _Packed:
+        """The packed form of the log as it is now (the one it was unpickled from unless ``meta`` changed since;
+        a log is packed anew for every pickling: it may still grow)."""
+        key = _meta_key(self.meta)
+        if self._packed is not None and self._packed.meta_key == key:
+            return self._packed
+        return _Packed(key, len(self), self._digest(), npz_bytes(self._npz_arrays()))
+
+    def _npz_arrays(self) -> dict[str, Any]:
+        return {"meta": np.array(json.dumps(self.meta, sort_keys=True)), **self.columns}
 
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | Path) -> Path:
-        """Write a compressed .npz atomically (temp file + rename)."""
-        arrays: dict[str, Any] = {"meta": np.array(json.dumps(self.meta, sort_keys=True)), **self.columns}
-        return write_atomic(path, lambda fh: np.savez_compressed(fh, **arrays))
+        """Write the compressed .npz atomically (temp file + rename); the same log gives the same bytes."""
+        if self._packed is not None and self._packed.meta_key == _meta_key(self.meta):
+            return write_atomic(path, self._packed.npz)
+        return write_atomic(path, npz_bytes(self._npz_arrays()))
 
     @classmethod
     def load(cls, path: str | Path) -> EpisodeLog:
@@ -181,6 +213,11 @@ class EpisodeLog:
 
     def digest(self) -> str:
         """SHA-256 over the reproducible columns (bit patterns) and meta: equal logs <=> equal digests."""
+        if self._packed is not None and self._packed.meta_key == _meta_key(self.meta):
+            return self._packed.digest
+        return self._digest()
+
+    def _digest(self) -> str:
         h = hashlib.sha256()
         for k in LOG_COLUMNS:
             if k in _NONREPRODUCIBLE:
@@ -189,3 +226,22 @@ class EpisodeLog:
             h.update(np.ascontiguousarray(self.columns[k]).tobytes())
         h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
         return h.hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class _Packed:
+    """A log in the form a pool worker sends it: meta (as :func:`_meta_key`) when packed, length, digest, .npz."""
+
+    meta_key: str
+    rows: int
+    digest: str
+    npz: bytes
+
+
+def _meta_key(meta: Mapping[str, Any]) -> str:
+    return json.dumps(meta, sort_keys=True, default=str)
+
+
+def _columns_of(npz: bytes) -> dict[str, np.ndarray]:
+    with np.load(io.BytesIO(npz), allow_pickle=False) as data:
+        return {k: np.asarray(data[k], dtype=np.float64) for k in LOG_COLUMNS}

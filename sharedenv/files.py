@@ -4,6 +4,7 @@ Writing: :func:`write_atomic` writes to a uniquely named temporary file beside i
 and renames it over the target, so a reader never sees a partial file and two concurrent writers of the same
 target never share a temporary file; an interruption (e.g. Ctrl-C) mid-write removes the temporary file and
 leaves the previous target untouched. Files are created with mode 0644 unless told otherwise.
+:func:`npz_bytes` gives the bytes of an .npz archive that depend on the arrays only (fixed time stamps).
 
 Reading: :func:`read_text`, :func:`load_toml`, :func:`load_json` and :func:`load_npz` treat every file as
 untrusted: nothing is executed or unpickled (``allow_pickle=False``), the size is bounded (``MAX_TEXT_BYTES``
@@ -15,6 +16,7 @@ caller's error type (a ``ValueError``) with one line naming the file and the pro
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import sys
@@ -23,7 +25,7 @@ import time
 import tomllib
 import zipfile
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -69,6 +71,25 @@ def write_atomic(path: str | Path, data: str | bytes | Callable[[BinaryIO], None
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+"""The time stamp of every member of an .npz that :func:`npz_bytes` writes (the zip format's earliest)."""
+
+
+def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """``arrays`` as a compressed .npz (what ``np.savez_compressed`` writes, without pickles), the same bytes for
+    the same arrays: every member has the time stamp :data:`_ZIP_EPOCH` instead of the time of writing."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, array in arrays.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
 
 
 def check_output_path(path: str | Path, what: str = "output file") -> Path:

@@ -6,6 +6,8 @@ import copy
 import math
 import os
 import pickle
+import zipfile
+from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
@@ -16,7 +18,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import sharedenv  # noqa: F401  (registers the ids)
 from sharedenv.envs.shared_control import INFO_KEYS
-from sharedenv.episode_log import LOG_COLUMNS
+from sharedenv.episode_log import LOG_COLUMNS, EpisodeLog
 from sharedenv.observation import OBS_SIZE
 
 IDS = ("sharedenv/Corrective-v1", "sharedenv/Evasive-v1")
@@ -132,10 +134,11 @@ def test_pickle_and_deepcopy_continue_identically(env_id: str) -> None:
             assert r.tobytes() == g.tobytes()
 
 
-def test_pickled_episode_log_is_the_same_log_in_one_float_block() -> None:
-    """What a pool worker sends back: the same columns bit for bit, meta and length, with or without the cached
-    columns, appendable afterwards, and the cached columns never sent beside the rows (one 8-byte float per
-    value plus meta)."""
+def test_pickled_episode_log_travels_as_the_bytes_save_writes(tmp_path: Path) -> None:
+    """What a pool worker sends back: the compressed .npz that ``save`` writes (the worker compresses, the
+    main process writes the bytes), read back as the same columns bit for bit, meta, length and digest; one
+    column readable without decoding the others; appendable afterwards; a meta change after unpickling reaches
+    the saved file and the digest."""
     env = gym.make(IDS[0]).unwrapped
     env.reset(seed=2)
     for _ in range(200):
@@ -147,14 +150,28 @@ def test_pickled_episode_log_is_the_same_log_in_one_float_block() -> None:
     plain = pickle.dumps(log, protocol=pickle.HIGHEST_PROTOCOL)
     _ = log.columns
     cached = pickle.dumps(log, protocol=pickle.HIGHEST_PROTOCOL)
-    block = 8 * len(log) * len(LOG_COLUMNS)
-    assert block < len(plain) < block + 4096 and block < len(cached) < block + 4096
-    for blob in (plain, cached):
+    log.save(tmp_path / "direct.npz")
+    npz = (tmp_path / "direct.npz").read_bytes()
+    assert npz in plain and npz in cached and len(plain) < len(npz) + 4096   # the file's bytes, nothing beside
+    assert len(npz) < 8 * len(log) * len(LOG_COLUMNS)
+    with zipfile.ZipFile(tmp_path / "direct.npz") as zf:        # no time of writing in the bytes
+        assert {i.date_time for i in zf.infolist()} == {(1980, 1, 1, 0, 0, 0)}
+    for i, blob in enumerate((plain, cached)):
         back = pickle.loads(blob)
+        assert np.array_equal(back["t"], log["t"])                             # one column, still packed
         assert len(back) == len(log) and back.meta == log.meta and back.digest() == log.digest()
+        back.save(tmp_path / f"back{i}.npz")
+        assert (tmp_path / f"back{i}.npz").read_bytes() == npz
         assert all(back[k].tobytes() == log[k].tobytes() for k in LOG_COLUMNS)
         back.append_values(log._rows[-1])
         assert len(back) == len(log) + 1 and back["t"][-1] == log["t"][-1]
+    back = pickle.loads(plain)
+    back.meta["condition"] = "shared"
+    assert back.digest() != log.digest()
+    back.save(tmp_path / "meta.npz")
+    again = EpisodeLog.load(tmp_path / "meta.npz")
+    assert again.meta["condition"] == "shared" and again.digest() == back.digest()
+    assert again["e_y"].tobytes() == log["e_y"].tobytes()
 
 
 def test_async_vector_env() -> None:
