@@ -45,7 +45,10 @@ __all__ = ["cache_dir", "NO_COMPILER"]
 NO_COMPILER = "the QP code is not cached and gcc is not available"
 """The reason :func:`load_kernel` gives when there is simply no compiler."""
 
-_CFLAGS = ["-O3", "-fPIC", "-shared"]
+_CFLAGS = ["-O3", "-ffp-contract=off", "-fPIC", "-shared"]
+"""gcc's flags. ``-ffp-contract=off``: a·b + c stays a product and a sum (IEEE rounding of each), never a fused
+multiply-add, on every platform (gcc contracts by default where the target has FMA, e.g. aarch64), so the kernel
+computes the same bits as on x86-64, where the baseline target has no FMA."""
 _SELFTEST_RTOL = 1e-9
 """Largest relative difference of the kernel's self-test answer from the CasADi QP build accepted at build."""
 
