@@ -15,6 +15,7 @@ validates the file and names what is wrong in a corrupt one.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import io
@@ -186,6 +187,19 @@ class EpisodeLog:
         self._rows = None
         self._arrays = None
         self._packed = _Packed(_meta_key(self.meta), int(state["rows"]), str(state["digest"]), bytes(state["npz"]))
+
+    def __copy__(self) -> EpisodeLog:
+        """An independent log (appending to one leaves the other unchanged) without packing: the rows are
+        immutable tuples, so copying the list is enough."""
+        return self.__deepcopy__({})
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> EpisodeLog:
+        new = EpisodeLog.__new__(EpisodeLog)
+        new.meta = copy.deepcopy(self.meta, memo)
+        new._rows = None if self._rows is None else list(self._rows)
+        new._arrays = None if self._arrays is None else {k: v.copy() for k, v in self._arrays.items()}
+        new._packed = self._packed      # frozen
+        return new
 
     def _packed_now(self) -> _Packed:
         """The packed form of the log as it is now (the one it was unpickled from unless ``meta`` changed since;

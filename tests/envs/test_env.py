@@ -165,6 +165,10 @@ def test_pickled_episode_log_travels_as_the_bytes_save_writes(tmp_path: Path) ->
         assert all(back[k].tobytes() == log[k].tobytes() for k in LOG_COLUMNS)
         back.append_values(log._rows[-1])
         assert len(back) == len(log) + 1 and back["t"][-1] == log["t"][-1]
+    for twin in (copy.copy(log), copy.deepcopy(log), copy.deepcopy(pickle.loads(plain))):  # no packing
+        assert twin.digest() == log.digest()
+        twin.append_values(log._rows[-1])
+        assert len(twin) == len(log) + 1 and twin.digest() != log.digest()
     back = pickle.loads(plain)
     back.meta["condition"] = "shared"
     assert back.digest() != log.digest()
