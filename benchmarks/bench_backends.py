@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/bench_backends.py [--drivers 4] [--events 2] [--duration 20] [--repeats 1]
     .venv/bin/python benchmarks/bench_backends.py --sweep scenarios/sweeps/authority.toml [--repeats 1]
 
-The study: evasive, ``--drivers`` × ``--events`` × {baseline, shared}, ``--duration`` s episodes, each run
-into a fresh folder (nothing resumed). Measured, each as the wall time of ``run_study`` (reports included):
+The study: ``--use-case`` (evasive by default), ``--drivers`` × ``--events`` × {baseline, shared}, ``--duration`` s
+episodes, each run into a fresh folder (nothing resumed). Measured, each as the wall time of ``run_study``
+(reports included):
 
 * worker start-up, first of all (nothing started yet): a fresh :class:`sharedenv.study.run.LocalPool` with 2
   workers, from :meth:`~sharedenv.study.run.LocalPool.start` to each worker's initializer having finished
@@ -55,7 +56,7 @@ from sharedenv.study.run import LocalPool, run_batch, run_study
 
 
 def _study(out: Path, workers: int, args: argparse.Namespace) -> StudyConfig:
-    return StudyConfig(use_case="evasive", n_drivers=args.drivers, n_events=args.events, workers=workers,
+    return StudyConfig(use_case=args.use_case, n_drivers=args.drivers, n_events=args.events, workers=workers,
                        out=str(out), overrides={"duration": args.duration})
 
 
@@ -112,6 +113,7 @@ def _sweep(args: argparse.Namespace, root: Path, load_start: float) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--use-case", choices=("evasive", "corrective"), default="evasive")
     ap.add_argument("--drivers", type=int, default=4)
     ap.add_argument("--events", type=int, default=2)
     ap.add_argument("--duration", type=float, default=20.0)
@@ -145,7 +147,8 @@ def main() -> None:
         for name, workers in (("local-1 warm", 1), ("local-2", 2)):
             k += 1
             record(name, *_timed(_study(root / f"r{k}", workers, args)))
-        empty = Batch("evasive", _study(root / "x", 2, args).scenario_config(), "angle", ())
+        cfg2 = _study(root / "x", 2, args)
+        empty = Batch(args.use_case, cfg2.scenario_config(), cfg2.action_mode, ())
         with LocalPool() as pool:
             for phase in ("cold", "warm"):
                 k += 1
@@ -168,8 +171,8 @@ def main() -> None:
         list(backend([empty] * 200, 2))
         times.setdefault("task round trip", []).append((time.perf_counter() - t0) / 200)
         backend.close()
-    one = run_batch(Batch("evasive", _study(root / "x", 1, args).scenario_config(), "angle",
-                          tuple(make_jobs(_study(root / "x", 1, args))[:1])))
+    cfg1 = _study(root / "x", 1, args)
+    one = run_batch(Batch(args.use_case, cfg1.scenario_config(), cfg1.action_mode, tuple(make_jobs(cfg1)[:1])))
     result_bytes = len(pickle.dumps(one))
     shutil.rmtree(root, ignore_errors=True)
     med = {name: statistics.median(v) for name, v in times.items()}
@@ -190,7 +193,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"study: evasive, {n} episodes of {args.duration:g} s; median of {args.repeats} run(s); "
+    print(f"study: {args.use_case}, {n} episodes of {args.duration:g} s; median of {args.repeats} run(s); "
           f"load average {load_start:.1f} at the start, {out['load_average'][0]:.1f} at the end")
     print(f"{'backend':<17} {'run_study [s]':>14} {'episodes/s':>11}")
     for name, r in rows.items():
