@@ -9,8 +9,9 @@ lateral offset of the ego's centre from the right-lane centre, positive to the l
 lane) [m]. Distances to other vehicles are body-to-body (rectangles) unless named ``gap``.
 Missing quantities (no such vehicle, no lateral overlap) are ``inf`` (distances, TTC) — never NaN.
 
-Saved as a compressed ``.npz`` (columns + ``meta`` as JSON) by :meth:`EpisodeLog.save`; :meth:`EpisodeLog.load`
-validates the file and names what is wrong in a corrupt one.
+Saved as a compressed ``.npz`` (columns + ``meta`` as JSON) by :meth:`EpisodeLog.save`, the same bytes for the same
+log; :meth:`EpisodeLog.load` validates the file and names what is wrong in a corrupt one. A pickled log is those
+bytes (what a study's pool worker sends back), decoded when its columns are read.
 """
 
 from __future__ import annotations
