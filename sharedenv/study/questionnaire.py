@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from sharedenv.files import read_text
+from sharedenv.study.figures import pyplot, save_png
 from sharedenv.study.stats import TestResult, paired_wilcoxon, with_holm
 
 __all__ = [
@@ -291,19 +292,10 @@ def compare(responses: Sequence[Response], a: str, b: str) -> dict[str, TestResu
     return with_holm(tests)
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_acceptance(scores: dict[str, ConditionScores], path: str | Path,
                     title: str = "User acceptance") -> Path:
     """Usefulness (y) × satisfying (x) plane, participants as dots, condition means ± SD (Figs. 13, 17)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 5.0), dpi=100)
     for k, (cond, s) in enumerate(scores.items()):
         color = f"C{k}"
@@ -316,16 +308,12 @@ def plot_acceptance(scores: dict[str, ConditionScores], path: str | Path,
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set(xlim=(-2, 2), ylim=(-2, 2), xlabel="satisfying", ylabel="usefulness", title=title, aspect="equal")
     ax.legend(loc="lower left", fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, metadata={"Software": None})
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
 
 
 def plot_adhoc(scores: dict[str, ConditionScores], path: str | Path, title: str = "Ad-hoc items") -> Path:
     """Mean ± SD of the four 9-point ad-hoc items per condition (Figs. 14, 18, 19)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.0, 4.0), dpi=100)
     conds = [c for c, s in scores.items() if s.adhoc is not None]
     width = 0.8 / max(1, len(conds))
@@ -339,12 +327,8 @@ def plot_adhoc(scores: dict[str, ConditionScores], path: str | Path, title: str 
     ax.set(ylim=(0, 9.5), ylabel="rating (1 = not appropriate at all, 9 = very appropriate)", title=title)
     if conds:
         ax.legend(fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
 
 
 def _fmt(v: float | None, digits: int = 2) -> str:

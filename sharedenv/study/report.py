@@ -52,6 +52,7 @@ from sharedenv.config import NMPC_PRESETS
 from sharedenv.episode_log import EpisodeLog
 from sharedenv.files import write_atomic
 from sharedenv.kpi import KPI_VERSION, USE_CASES, EpisodeKpis, EventKpis, KpiConfig, count_events, events
+from sharedenv.study.figures import pyplot, save_png
 from sharedenv.study.stats import (
     TestResult,
     bootstrap_median_interval,
@@ -650,28 +651,11 @@ def summary_table(kpis: Mapping[str, Any]) -> str:
 
 # ------------------------------------------------------------------------------------------------ figures
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, metadata={"Software": None})
-    _pyplot().close(fig)
-    return path
-
-
 def safety_figure(kpis: Mapping[str, Any]) -> Any:
     """The safety figure (Figs. 11, 15) as a matplotlib Figure: one panel per counting convention, % of events
     per outcome with 95 % Wilson intervals and n in the legend; the paper's counts beside the overlapping
     panel (hatched; no paper "safe" bar where the paper's counts cannot be exclusive)."""
-    plt = _pyplot()
+    plt = pyplot()
     use_case, conds = kpis["use_case"], kpis["conditions"]
     names = _names(kpis)
     pc = paper_counts(use_case)
@@ -729,7 +713,7 @@ def safety_figure(kpis: Mapping[str, Any]) -> Any:
 
 def plot_safety(kpis: Mapping[str, Any], path: str | Path) -> Path:
     """Write :func:`safety_figure` to ``path``."""
-    return _save(safety_figure(kpis), path)
+    return save_png(safety_figure(kpis), path)
 
 
 _STRIP_BELOW = 10
@@ -742,7 +726,7 @@ def plot_distributions(results: Mapping[str, Sequence[EpisodeRecord]], use_case:
     """TTC (corrective) or DTC (evasive) and lateral deviation per event and condition (Figs. 12, 16): the
     events as points (deterministic jitter), a box from n >= 10, the median with its 95 % bootstrap interval,
     n under each condition, labelled thresholds. Infinite TTC/DTC values are drawn at ``cap`` (s or m)."""
-    plt = _pyplot()
+    plt = pyplot()
     ref = _reference(results, reference)
     names = _order(results, ref, order)
     metric = _main_metric(use_case)
@@ -781,7 +765,7 @@ def plot_distributions(results: Mapping[str, Sequence[EpisodeRecord]], use_case:
                       fontsize=8)
     axes[1].set_title("lateral deviation per event (◆ median, 95 % CI)", fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_trace(log: EpisodeLog, use_case: str, path: str | Path, config: KpiConfig = _DEFAULT_CONFIG) -> Path:
@@ -791,7 +775,7 @@ def plot_trace(log: EpisodeLog, use_case: str, path: str | Path, config: KpiConf
     names the driver, seed and condition (from ``log.meta``)."""
     if use_case not in USE_CASES:
         raise ValueError(f"use_case = {use_case!r}; allowed one of {USE_CASES}")
-    plt = _pyplot()
+    plt = pyplot()
     nmpc = NMPC_PRESETS[use_case]
     t = log["t"]
     ran = log["nmpc_status"] >= 0
@@ -852,7 +836,7 @@ def plot_trace(log: EpisodeLog, use_case: str, path: str | Path, config: KpiConf
     axes[0].set_title(f"{use_case} episode: {who_txt or 'unnamed log'}{arb}; shaded: {len(evs)} event(s)",
                       fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 # ------------------------------------------------------------------------------------------------ all at once

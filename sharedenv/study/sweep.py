@@ -386,11 +386,9 @@ def render_table(rows: Sequence[Mapping[str, Any]], use_case: str, confidence: f
 
 def plot_sweep(rows: Sequence[Mapping[str, Any]], use_case: str, path: Path) -> Path:
     """sweep.png: one panel per KPI, a point with its interval per row."""
-    import matplotlib
+    from sharedenv.study.figures import pyplot, save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     metric = _metric(use_case)
     panels = [("crash_rate", "crash rate"), ("near_miss_rate", "near-miss rate"),
               ("off_road_rate", "off-road rate"),
@@ -413,10 +411,7 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], use_case: str, path: Path) -> 
         ax.grid(alpha=0.3)
     fig.suptitle(f"{use_case} sweep (intervals: Wilson / bootstrap)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, metadata={"Software": None})
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
 
 
 def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: Backend | None = None,

@@ -205,7 +205,7 @@ def test_trace_title_names_the_episode_and_hides_bounds_where_the_nmpc_is_off(mo
     import sharedenv.study.report as report
 
     captured = {}
-    real = report._save
+    real = report.save_png
 
     def keep(fig, path):
         captured["fig"] = fig
@@ -214,7 +214,7 @@ def test_trace_title_names_the_episode_and_hides_bounds_where_the_nmpc_is_off(mo
         captured["labels"] = [str(ln.get_label()) for ln in fig.axes[1].lines]
         return real(fig, path)
 
-    monkeypatch.setattr(report, "_save", keep)
+    monkeypatch.setattr(report, "save_png", keep)
     plot_trace(synthetic_log(), "corrective", tmp_path / "t.png")
     assert "driver D3" in captured["title"] and "seed 7" in captured["title"] and "shared" in captured["title"]
     t = synthetic_log()["t"]
