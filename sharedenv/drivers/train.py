@@ -43,7 +43,7 @@ from sharedenv.config import (
     from_mapping,
     load_toml,
 )
-from sharedenv.drivers.imitation import ADAM_FOREACH, ImitationParams, pretrain
+from sharedenv.drivers.imitation import ADAM_FOREACH, ImitationParams, LeanPolicy, pretrain
 from sharedenv.drivers.scripted import DriverParams
 from sharedenv.drivers.wrappers import OBS_SCALE, PROPRIOCEPTIVE, ReactionDelay, ScaledObservation
 from sharedenv.envs.shared_control import RewardConfig
@@ -340,7 +340,8 @@ def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, firs
              env: gym.Env[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """Run ``policy.predict`` (deterministic) on episodes with the seeds first_seed, first_seed + 1, ...
 
-    ``policy`` sees the training observation (delayed and scaled). Returns the mean return and length, the
+    ``policy`` sees the training observation (delayed and scaled); the training command passes the model's policy
+    as :class:`~sharedenv.drivers.imitation.LeanPolicy` (the actions of ``model.predict``, bit for bit, cheaper). Returns the mean return and length, the
     fraction of episodes ending in a crash / road departure / full length, the largest |e_y| [m] and the mean
     per-episode KPIs ``driver_effort``, ``tlc_time_below`` and ``yaw_rate_max`` (sharedenv.kpi).
     """
@@ -416,7 +417,8 @@ def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
             return True
 
         def _evaluate(self) -> None:
-            result = {"timesteps": int(self.num_timesteps), **evaluate(self.model, config, env=self.env)}
+            result = {"timesteps": int(self.num_timesteps),
+                      **evaluate(LeanPolicy(self.model.policy), config, env=self.env)}
             evaluations.append(result)
             if verbose:
                 from tqdm.auto import tqdm
@@ -472,7 +474,7 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
             model.learn(total_timesteps=config.timesteps,
                         callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
         elif config.eval_every > 0:
-            evaluations.append({"timesteps": 0, **evaluate(model, config)})
+            evaluations.append({"timesteps": 0, **evaluate(LeanPolicy(model.policy), config)})
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         venv.close()

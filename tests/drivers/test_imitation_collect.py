@@ -80,6 +80,16 @@ def test_lean_policy_call_is_sb3_predict_bit_for_bit() -> None:
     np.testing.assert_allclose(batch, np.stack([lean.predict(p)[0] for p in percepts]), atol=1e-5)
 
 
+def test_training_evaluation_through_the_lean_policy_is_that_of_the_model() -> None:
+    """The training command evaluates ``LeanPolicy(model.policy)``: the same returns, lengths and KPIs as
+    ``evaluate(model)`` on the same seeds."""
+    from sharedenv.drivers.train import build_model, evaluate, make_env
+
+    cfg = _config()
+    model = build_model(cfg, make_env(cfg))
+    assert evaluate(LeanPolicy(model.policy), cfg, episodes=2) == evaluate(model, cfg, episodes=2)
+
+
 @pytest.mark.slow
 def test_native_training_runs_the_imitation_in_lock_step_and_is_deterministic() -> None:
     cfg = load_config(use_case="corrective", overrides={
