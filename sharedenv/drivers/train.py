@@ -341,9 +341,10 @@ def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, firs
     """Run ``policy.predict`` (deterministic) on episodes with the seeds first_seed, first_seed + 1, ...
 
     ``policy`` sees the training observation (delayed and scaled); the training command passes the model's policy
-    as :class:`~sharedenv.drivers.imitation.LeanPolicy` (the actions of ``model.predict``, bit for bit, cheaper). Returns the mean return and length, the
-    fraction of episodes ending in a crash / road departure / full length, the largest |e_y| [m] and the mean
-    per-episode KPIs ``driver_effort``, ``tlc_time_below`` and ``yaw_rate_max`` (sharedenv.kpi).
+    as :class:`~sharedenv.drivers.imitation.LeanPolicy` (the actions of ``model.predict``, bit for bit, cheaper).
+    Returns the mean return and length, the fraction of episodes ending in a crash / road departure / full length,
+    the largest |e_y| [m] and the mean per-episode KPIs ``driver_effort``, ``tlc_time_below`` and ``yaw_rate_max``
+    (sharedenv.kpi).
     """
     n = config.eval_episodes if episodes is None else episodes
     seed0 = config.eval_seed if first_seed is None else first_seed
