@@ -36,6 +36,7 @@ from sharedenv.control.arbitration.learned import (
     default_limits,
 )
 from sharedenv.envs.shared_control import CorrectiveEnv, EvasiveEnv, SharedControlEnv
+from sharedenv.envs.spaces import SeededBox
 from sharedenv.episode_log import EpisodeLog
 from sharedenv.kpi import KpiConfig, episode_kpis
 from sharedenv.validation import check_range
@@ -164,8 +165,8 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         self.arbitration = LearnedArbitration(use_case, None, self.limits, name="agent")
         self.env = _ENVS[use_case](arbitration=self.arbitration, action_mode=action_mode, scenario=scenario,
                                    kpi=self.kpi_config, nmpc_backend=nmpc_backend)
-        self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(action_size(self.limits),), dtype=np.float32)
-        self.observation_space = spaces.Box(-FEATURE_CLIP, FEATURE_CLIP, shape=(len(FEATURES),), dtype=np.float32)
+        self.action_space: spaces.Box = SeededBox(-1.0, 1.0, shape=(action_size(self.limits),), dtype=np.float32)
+        self.observation_space = SeededBox(-FEATURE_CLIP, FEATURE_CLIP, shape=(len(FEATURES),), dtype=np.float32)
         self._driver: _Predictor | None = None
         self._driver_obs: np.ndarray | None = None
         self.context: ArbitrationContext | None = None

@@ -16,7 +16,6 @@ from typing import Any, ClassVar, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from sharedenv import observation as ob
 from sharedenv.config import (
@@ -40,6 +39,7 @@ from sharedenv.control.arbitration.base import (
 )
 from sharedenv.control.nmpc.model import lane_local_state
 from sharedenv.control.nmpc.solver import NmpcSolution, SharedSteeringNMPC
+from sharedenv.envs.spaces import SeededBox
 from sharedenv.episode_log import MODE_CODES, EpisodeLog
 from sharedenv.kpi import KpiConfig, episode_kpis
 from sharedenv.physics.steering import IOMEGA, IPSI, IR, ITHETA, IVX, IVY, IX, IY, ExecutionLoop
@@ -239,9 +239,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.nmpc = SharedSteeringNMPC(self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
                                        solver=nmpc_solver, backend=nmpc_backend)
         self.plant = ExecutionLoop(self.plant_config)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2 if self._pedal_mode else 1,), dtype=np.float32)
+        self.action_space = SeededBox(-1.0, 1.0, shape=(2 if self._pedal_mode else 1,), dtype=np.float32)
         low, high = ob.observation_bounds()
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = SeededBox(low, high, dtype=np.float32)
         # with k vehicles seen (k = 0..N_VEHICLE_SLOTS): the bounds of the first N_EGO + k·SLOT_SIZE entries and the
         # empty slots after them, clamped once
         lows, highs = low.tolist(), high.tolist()
