@@ -185,8 +185,12 @@ class EpisodeLog:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.meta = state["meta"]
-        self._rows = None
         self._arrays = None
+        self._packed = None
+        if "data" in state:        # pickled by an earlier version: the steps as one float64 block
+            self._rows = [tuple(row) for row in np.asarray(state["data"], dtype=np.float64).tolist()]
+            return
+        self._rows = None
         self._packed = _Packed(_meta_key(self.meta), int(state["rows"]), str(state["digest"]), bytes(state["npz"]))
 
     def __copy__(self) -> EpisodeLog:

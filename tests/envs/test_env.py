@@ -169,6 +169,9 @@ def test_pickled_episode_log_travels_as_the_bytes_save_writes(tmp_path: Path) ->
         assert twin.digest() == log.digest()
         twin.append_values(log._rows[-1])
         assert len(twin) == len(log) + 1 and twin.digest() != log.digest()
+    old = EpisodeLog.__new__(EpisodeLog)             # the state an earlier version pickled still loads
+    old.__setstate__({"meta": log.meta, "data": np.column_stack([log[k] for k in LOG_COLUMNS])})
+    assert old.digest() == log.digest() and len(old) == len(log)
     back = pickle.loads(plain)
     back.meta["condition"] = "shared"
     assert back.digest() != log.digest()
