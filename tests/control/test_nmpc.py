@@ -553,3 +553,90 @@ def test_one_call_c_solve_reports_qp_failures(rti):
         rti._daqp.settings.iter_limit = old
     assert sol.status == 1 and rti.failures == failures + 1 and rti._fused.result[0] == 3.0
     rti.reset()
+
+
+def _ldp_results(solver: SharedSteeringNMPC, out: np.ndarray, sense: np.ndarray, settings) -> list[tuple]:
+    """One QP (the kernel output ``out`` with working set ``sense``) solved by libdaqp.so's ``daqp_quadprog``
+    and by the kernel library's transcription, each on its own copies: (exit flag, iterations, soft slack, bits
+    of x and λ if solved, whether the input stayed unchanged)."""
+    import ctypes
+
+    from sharedenv.control.nmpc.daqp import _DaqpProblem, _DaqpResult
+
+    L = solver._L
+    got = []
+    for fn in (solver._daqp._fn, solver._cfun.lib.sharedenv_nmpc_ldp):
+        buf, sen = out.copy(), sense.astype(np.int32).copy()
+        x, lam = np.full(L.nv, -7.0), np.full(L.m, -7.0)
+        base, item = buf.ctypes.data, buf.itemsize
+        qp = _DaqpProblem(L.nv, L.m, L.nv, None, None, base + L.o_M.start * item, base + L.o_bu.start * item,
+                          base + L.o_bl.start * item, sen.ctypes.data)
+        res = _DaqpResult()
+        res.x, res.lam, res.iter, res.exitflag, res.soft_slack = x.ctypes.data, lam.ctypes.data, -99, -99, -1.0
+        fn.argtypes = [ctypes.c_void_p] * 3
+        fn(ctypes.byref(res), ctypes.byref(qp), ctypes.byref(settings))
+        solved = res.exitflag in (1, 2)         # else DAQP leaves x, λ and the slack as its malloc gave them
+        got.append((res.exitflag, res.iter, res.soft_slack if solved else None,
+                    x.view(np.int64).tolist() if solved else None, lam.view(np.int64).tolist() if solved else None,
+                    np.array_equal(buf.view(np.int64), out.view(np.int64))))
+    return got
+
+
+@pytest.mark.parametrize("cfg", [CORRECTIVE_NMPC, EVASIVE_NMPC], ids=["corrective", "evasive"])
+def test_compiled_ldp_solver_returns_daqps_bits(cfg):
+    """The kernel library's QP solver transcribes DAQP v0.5.0 (sharedenv/control/nmpc/ldp.py): on the QPs of
+    random problems, with perturbed bounds, working sets and settings, zero rows, equal and crossing bounds and
+    non-finite entries, it returns libdaqp.so's exit flag, iteration count, x and λ bit for bit, and neither
+    writes the QP it is given."""
+    import copy
+
+    solver = SharedSteeringNMPC(cfg)
+    if solver.backend != "compiled":
+        pytest.skip("no compiled backend on this machine")
+    kernel, L = solver._cfun, solver._L
+    rng = np.random.default_rng(2024)
+    flags: set[int] = set()
+    iterations: set[int] = set()
+    cases = 0
+    while cases < 400:
+        solver._pack(*_random_problem(rng, cfg))
+        solver._p[L.p_u] = rng.normal(0.0, 1.0, cfg.N)
+        if kernel() != 0:
+            continue
+        out = kernel.out.copy()
+        sense = solver._daqp.sense.copy()
+        settings = copy.copy(solver._daqp.settings)
+        kind = cases % 8
+        general = np.arange(L.nv, L.m)
+        if kind == 1:                                   # tightened bounds: several iterations, some infeasible
+            out[L.o_bu][general] -= np.abs(rng.normal(0.0, 0.5, general.size)) * (rng.random(general.size) < 0.3)
+            out[L.o_bl][general] += np.abs(rng.normal(0.0, 0.5, general.size)) * (rng.random(general.size) < 0.3)
+        elif kind == 2:                                 # a random working set, general rows included
+            sense[:] = 0
+            pick = rng.choice(L.m, size=int(rng.integers(1, 40)), replace=False)
+            sense[pick] = rng.choice([1, 3], size=pick.size)
+        elif kind == 3:                                 # equal (active, immutable) and crossing bounds
+            i = int(rng.choice(general))
+            out[L.o_bl][i] = out[L.o_bu][i] = 0.5 * (out[L.o_bl][i] + out[L.o_bu][i]) if rng.random() < 0.7 else 0.0
+            if rng.random() < 0.3:
+                out[L.o_bl][i] = out[L.o_bu][i] + 1.0
+        elif kind == 4:                                 # a zero row (ignored) and a non-finite entry (dense)
+            m = out[L.o_M].reshape(-1, L.nv)
+            m[int(rng.integers(0, m.shape[0]))] = 0.0
+            if rng.random() < 0.5:
+                m[int(rng.integers(0, m.shape[0])), int(rng.integers(0, cfg.N))] = rng.choice([np.inf, np.nan])
+        elif kind == 5:                                 # other settings
+            settings.primal_tol = float(rng.choice([1e-9, 1e-6, 1e-3]))
+            settings.iter_limit = int(rng.choice([1, 2, 3, 1000]))
+            settings.pivot_tol = float(rng.choice([1e-6, 1e-2, 2.0]))
+            settings.zero_tol = float(rng.choice([1e-11, 1e-4]))
+            settings.cycle_tol = int(rng.choice([0, 10]))
+        elif kind == 6:                                 # every slack active, then none
+            sense[:] = 0 if rng.random() < 0.5 else sense
+        a, b = _ldp_results(solver, out, sense, settings)
+        assert a == b, f"case {cases} (kind {kind}): flag/iter {a[:2]} vs {b[:2]}"
+        assert a[5], "the solver wrote its input"
+        flags.add(a[0])
+        iterations.add(a[1])
+        cases += 1
+    assert {1, -1, -4, -6} <= flags and max(iterations) >= 5

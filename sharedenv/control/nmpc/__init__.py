@@ -1,8 +1,8 @@
 """Shared-steering NMPC (operational level), paper eq. (13)-(19), Tables 1-2.
 
 Modules: ``model`` (prediction model, state indices ``P_*``, lane-local state), ``qp`` (the condensed QP as a
-CasADi function), ``kernel`` + ``codegen`` (the compiled backend), ``daqp`` (the QP solver's C API), ``solver``
-(the controller).
+CasADi function), ``kernel`` + ``ldp`` + ``codegen`` (the compiled backend; ``ldp`` is its QP solver, DAQP's method
+transcribed), ``daqp`` (the QP solver's C API, libdaqp.so), ``solver`` (the controller).
 
 Prediction model (NX = 11 states, x = [X, Y, Ψ, v_x, v_y, ψ̇, e_y, e_Ψ, θ, ω, T]):
 
@@ -38,20 +38,21 @@ feasible and the commanded torque honours the rate bound while it moves to |T| �
 ramps the torque to 0 at the rate limit.
 
 Solver "rti": one Gauss-Newton SQP iteration per solve (real-time iteration) in single-shooting form, i.e. exact
-condensing of the multiple-shooting QP with zero gaps: the states are eliminated, the dense QP has the N rate
-moves and 2N slacks as variables. It is passed to DAQP in least-distance form: with H_uu = RᵀR, z_u = R·Δu +
-R⁻ᵀg and z_s = √(2·l2)·s + l1/√(2·l2), the objective is ½|z|² and the rows are M = [R⁻¹ (rate bounds); G_e R⁻¹ ±
-slack (e_y, soft); G_r R⁻¹ ± slack (ψ̇, soft); G_T R⁻¹ (torque, hard)] (6N rows, 3N simple bounds). Warm start:
-the previous rate plan shifted by one stage (last move repeated) and DAQP's previous working set unshifted (cold
-retries on failure). Backends: "compiled" — the QP build is CasADi-generated C of the model linearisation plus a
-hand-written dense kernel (sharedenv/control/nmpc/kernel.py), compiled with gcc, cached in $SHAREDENV_CACHE or
-~/.cache/sharedenv keyed by a hash of the C sources, verified before it is loaded (owner, permissions, SHA-256
-manifest, self-test QP: :mod:`sharedenv.control.nmpc.codegen`), called through ctypes on preallocated buffers;
-"casadi" — the same QP build as one CasADi MX Function evaluated by CasADi's virtual machine (no compiler needed; also
-the reference the tests compare the kernel with); "auto" — compiled if the cache holds it or gcc can build it, else
-"casadi" (with a ``RuntimeWarning`` when the cache cannot be trusted or used). Both call DAQP's C API (libdaqp.so of
-the casadi wheel) through ctypes. Solver "converged": the same problem as a multiple-shooting NLP solved by IPOPT to
-tol 1e-10 (verification), warm-started with the shifted plan.
+condensing of the multiple-shooting QP with zero gaps: the states are eliminated, the dense QP has the N rate moves
+and 2N slacks as variables. It is passed to DAQP in least-distance form: with H_uu = RᵀR, z_u = R·Δu + R⁻ᵀg and z_s
+= √(2·l2)·s + l1/√(2·l2), the objective is ½|z|² and the rows are M = [R⁻¹ (rate bounds); G_e R⁻¹ ± slack (e_y,
+soft); G_r R⁻¹ ± slack (ψ̇, soft); G_T R⁻¹ (torque, hard)] (6N rows, 3N simple bounds). Warm start: the previous
+rate plan shifted by one stage (last move repeated) and DAQP's previous working set unshifted (cold retries on
+failure). Backends: "compiled" — the QP build is CasADi-generated C of the model linearisation plus a hand-written
+dense kernel (sharedenv/control/nmpc/kernel.py), compiled with gcc, cached in $SHAREDENV_CACHE or ~/.cache/sharedenv
+keyed by a hash of the C sources, verified before it is loaded (owner, permissions, SHA-256 manifest, self-test QP:
+:mod:`sharedenv.control.nmpc.codegen`), called through ctypes on preallocated buffers; "casadi" — the same QP build
+as one CasADi MX Function evaluated by CasADi's virtual machine (no compiler needed; also the reference the tests
+compare the kernel with); "auto" — compiled if the cache holds it or gcc can build it, else "casadi" (with a
+``RuntimeWarning`` when the cache cannot be trusted or used). The uncompiled path calls DAQP's C API (libdaqp.so of
+the casadi wheel) through ctypes; the compiled one solves in its library with the transcription of DAQP's method in
+:mod:`sharedenv.control.nmpc.ldp`, which returns libdaqp.so's bits (tested). Solver "converged": the same problem as
+a multiple-shooting NLP solved by IPOPT to tol 1e-10 (verification), warm-started with the shifted plan.
 
 Fallback (never raises for numeric trouble): on a non-finite input, an inconsistent corridor
 (ey_lower > ey_upper), a QP/NLP failure status or a non-finite / out-of-bound answer, the solve returns the

@@ -284,8 +284,7 @@ class _Job(ctypes.Structure):
     """One controller's buffers for the C entries ``sharedenv_nmpc_solve`` / ``_solve_batch`` (the C ``nmpc_job``)."""
 
     _fields_ = [(name, ctypes.c_void_p) for name in (
-        "p", "out", "ubar", "z", "sense", "res", "qp", "settings", "pred", "du", "unew", "gdu", "result", "daqp",
-        "gemv")]
+        "p", "out", "ubar", "z", "sense", "res", "qp", "settings", "pred", "du", "unew", "gdu", "result", "gemv")]
 
 
 class _FusedRti:
@@ -306,8 +305,7 @@ class _FusedRti:
         self.job = _Job(kernel.inp.ctypes.data, kernel.out.ctypes.data, ubar.ctypes.data, daqp.x.ctypes.data,
                         daqp.sense.ctypes.data, ctypes.addressof(daqp.res), ctypes.addressof(daqp.qp),
                         ctypes.addressof(daqp.settings), self.pred.ctypes.data, scratch, scratch + L.N * item,
-                        scratch + 2 * L.N * item, self.result.ctypes.data,
-                        ctypes.cast(daqp._fn, ctypes.c_void_p).value, gemv)
+                        scratch + 2 * L.N * item, self.result.ctypes.data, gemv)
         self.address = ctypes.addressof(self.job)
         self._solve = kernel.solve
 

@@ -21,14 +21,15 @@ only the rest, which is sound because nothing else writes the buffer (DAQP copie
 before it scales it; tested).
 
 The same library holds the whole real-time iteration as one C entry, ``sharedenv_nmpc_solve`` (one job) and
-``sharedenv_nmpc_solve_batch`` (many jobs, e.g. the envs of a vector env, in one call): input checks, the QP
-build, DAQP (called through its function pointer, warm working set with the two cold retries of
-:class:`sharedenv.control.nmpc.daqp._DaqpC`), Δu = R⁻¹z_u − c_u, the bound check and clip of the first move, the
-predicted trajectory x̄ + G·Δu and the shifted warm start. Its arithmetic is that of the Python path of
-:class:`sharedenv.control.nmpc.solver.SharedSteeringNMPC` operation for operation: the two matrix-vector
-products go through the same BLAS routine numpy's ``@`` calls (``cblas_dgemv`` of numpy's OpenBLAS, passed in
-as a function pointer), and Python's ``min``/``max`` are mirrored by ``PYMIN``/``PYMAX``, so both paths give
-the same bits (tested).
+``sharedenv_nmpc_solve_batch`` (many jobs, e.g. the envs of a vector env, in one call): input checks, the QP build,
+DAQP's dual active-set method (transcribed for this QP in :mod:`sharedenv.control.nmpc.ldp`: libdaqp.so's bits,
+without its per-call allocations and the products with the structural zeros of M; warm working set with the two cold
+retries of :class:`sharedenv.control.nmpc.daqp._DaqpC`), Δu = R⁻¹z_u − c_u, the bound check and clip of the first
+move, the predicted trajectory x̄ + G·Δu and the shifted warm start. Its arithmetic is that of the Python path of
+:class:`sharedenv.control.nmpc.solver.SharedSteeringNMPC` operation for operation: the two matrix-vector products go
+through the same BLAS routine numpy's ``@`` calls (``cblas_dgemv`` of numpy's OpenBLAS, passed in as a function
+pointer), and Python's ``min``/``max`` are mirrored by ``PYMIN``/``PYMAX``, so both paths give the same bits
+(tested).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import math
 from typing import Any
 
 from sharedenv.config import NmpcConfig
+from sharedenv.control.nmpc.ldp import LDP_SOURCE
 
 KERNEL_NAME = "sharedenv_nmpc_qp_c"
 INIT_NAME = "sharedenv_nmpc_qp_init"
@@ -320,21 +322,19 @@ void {INIT}(double* out) {{
   }}
 }}
 
+{LDP}
 /* ---- the whole real-time iteration in one call (layout of the job: sharedenv.control.nmpc.codegen._Job) ---- */
 #define NP (P_EYL + N + 1)
 #define PYMAX(a, b) ((b) > (a) ? (b) : (a))
 #define PYMIN(a, b) ((b) < (a) ? (b) : (a))
 
-typedef struct {{ double* x; double* lam; double fval, soft_slack; int exitflag, iter, nodes;
-                 double solve_time, setup_time; }} daqp_result;
-typedef void (*daqp_fn)(void* res, void* qp, void* settings);
 typedef void (*gemv_fn)(int order, int trans, long long m, long long n, double alpha, const double* a,
                         long long lda, const double* x, long long incx, double beta, double* y, long long incy);
 typedef struct {{
   double* p; double* out; double* ubar; double* z; int* sense;
-  void* res; void* qp; void* settings;
+  daqp_result* res; const daqp_problem* qp; const daqp_settings* settings;
   double* pred; double* du; double* unew; double* gdu; double* result;
-  daqp_fn daqp; gemv_fn gemv;
+  gemv_fn gemv;
 }} nmpc_job;
 
 static void cold_set(int* sense) {{
@@ -353,16 +353,16 @@ static int solve_one(nmpc_job* j) {{
   if (!(0.0 <= lam)) return 1;
   for (int k = 0; k <= N; ++k) if (!(p[P_EYL + k] <= p[P_EYU + k])) return 1;
   if ({NAME}(p, out) != 0) return 2;
-  daqp_result* r = (daqp_result*)j->res;
-  j->daqp(j->res, j->qp, j->settings);
+  daqp_result* r = j->res;
+  nmpc_ldp_solve(r, j->qp, j->settings);
   int flag = r->exitflag, iters = r->iter;
   if (flag != 1 && flag != 2) {{
     cold_set(j->sense);
-    j->daqp(j->res, j->qp, j->settings);
+    nmpc_ldp_solve(r, j->qp, j->settings);
     flag = r->exitflag; iters += r->iter;
     if (flag != 1 && flag != 2) {{
       for (int i = 0; i < MT; ++i) j->sense[i] = 0;
-      j->daqp(j->res, j->qp, j->settings);
+      nmpc_ldp_solve(r, j->qp, j->settings);
       flag = r->exitflag; iters += r->iter;
     }}
   }}
@@ -414,5 +414,5 @@ def kernel_source(cfg: NmpcConfig, lin_sizes: tuple[int, int, int, int], idx: di
         W_X=cfg.w_X, W_Y=cfg.w_Y, W_PSI=cfg.w_Psi, W_R=cfg.w_r, W_T=cfg.w_T, W_DT=cfg.w_dT,
         AUTH_MIN=cfg.authority_min, V_S=v_s, V_R=v_r, INV_RS=1.0 / r_s, INV_RR=1.0 / r_r,
         OFF_S=v_s / r_s, OFF_R=v_r / r_r, BOUND_TOL=bound_tol,
-        SZ_ARG=lin_sizes[0], SZ_RES=lin_sizes[1], SZ_IW=lin_sizes[2], SZ_W=lin_sizes[3], **idx)
+        LDP=LDP_SOURCE, SZ_ARG=lin_sizes[0], SZ_RES=lin_sizes[1], SZ_IW=lin_sizes[2], SZ_W=lin_sizes[3], **idx)
     return _TEMPLATE.format(**values)
