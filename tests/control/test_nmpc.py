@@ -640,3 +640,35 @@ def test_compiled_ldp_solver_returns_daqps_bits(cfg):
         iterations.add(a[1])
         cases += 1
     assert {1, -1, -4, -6} <= flags and max(iterations) >= 5
+
+
+def test_hot_path_solution_equals_the_dataclass_and_stays_frozen():
+    import dataclasses
+
+    from sharedenv.control.nmpc.solver import NmpcSolution, _solution
+
+    pred = np.arange(6.0)
+    values = (1.5, -0.25, 3.0, pred, 0, 1, 0.125, True, 4.0)
+    fast, slow = _solution(*values), NmpcSolution(*values)
+    assert fast == slow and repr(fast) == repr(slow) and fast.predicted is pred
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.torque = 0.0  # type: ignore[misc]
+
+
+def test_packed_problem_holds_each_default_or_given_vector_whatever_came_before(rti):
+    """``_pack`` writes a default stage vector only when the packed vector does not hold it already: over any
+    sequence of given and omitted vectors, the packed vector holds what a fresh controller's would."""
+    rng = np.random.default_rng(5)
+    cfg, L = rti.config, rti._L
+    defaults = (np.full(cfg.N + 1, cfg.ey_max), np.full(cfg.N + 1, cfg.ey_min), np.zeros(cfg.N + 1))
+    x0 = np.zeros(NX)
+    x0[P_VX] = 20.0
+    for _ in range(60):
+        args = [rng.uniform(0.5, 2.0, cfg.N + 1) if rng.random() < 0.5 else None,
+                rng.uniform(-2.0, -0.5, cfg.N + 1) if rng.random() < 0.5 else None,
+                rng.normal(0.0, 1e-3, cfg.N + 1) if rng.random() < 0.5 else None]
+        rti._pack(x0, 5.0, *args)
+        for sl, vector, default in zip((L.p_eyu, L.p_eyl, L.p_rho), args, defaults, strict=True):
+            assert np.array_equal(rti._p[sl], default if vector is None else vector)
+        assert np.array_equal(rti._p[L.p_x0], x0) and rti._p[L.p_lam] == 5.0
+    rti.reset()

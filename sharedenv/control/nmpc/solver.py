@@ -63,6 +63,27 @@ class NmpcSolution:
     [N·m]: |T| ≤ λ except during a rate-limited ramp-down after an authority drop, which it never cuts."""
 
 
+_new = object.__new__
+
+
+def _solution(torque: float, torque_start: float, torque_rate: float, predicted: np.ndarray, status: int,
+              iterations: int, solve_ms: float, ok: bool, execution_bound: float) -> NmpcSolution:
+    """``NmpcSolution(...)`` of the hot path: the same frozen object, its fields written into its ``__dict__``
+    directly (the generated ``__init__`` pays an ``object.__setattr__`` per field, ≈ 0.9 µs more; tested equal)."""
+    sol = _new(NmpcSolution)
+    d = sol.__dict__
+    d["torque"] = torque
+    d["torque_start"] = torque_start
+    d["torque_rate"] = torque_rate
+    d["predicted"] = predicted
+    d["status"] = status
+    d["iterations"] = iterations
+    d["solve_ms"] = solve_ms
+    d["ok"] = ok
+    d["execution_bound"] = execution_bound
+    return sol
+
+
 # --------------------------------------------------------------------------------------------- the controller
 
 class SharedSteeringNMPC:
@@ -98,6 +119,7 @@ class SharedSteeringNMPC:
         self._eyu_default = np.full(config.N + 1, config.ey_max)
         self._eyl_default = np.full(config.N + 1, config.ey_min)
         self._rho_default = np.zeros(config.N + 1)
+        self._held = 0      # defaults already in the packed vector (bit mask, see _pack): only _pack writes them
         self.failures = 0
         self.last_qp_iterations = 0
         self._consecutive = 0
@@ -240,15 +262,26 @@ class SharedSteeringNMPC:
         xa = np.asarray(x0, dtype=np.float64)
         if xa.shape != (NX,):
             raise ValueError(f"SharedSteeringNMPC.solve: x0 must have shape ({NX},), got {xa.shape}")
-        eyu = self._vector(ey_upper, self._eyu_default, "ey_upper")
-        eyl = self._vector(ey_lower, self._eyl_default, "ey_lower")
-        rho = self._vector(curvature, self._rho_default, "curvature")
+        eyu = None if ey_upper is None else self._vector(ey_upper, self._eyu_default, "ey_upper")
+        eyl = None if ey_lower is None else self._vector(ey_lower, self._eyl_default, "ey_lower")
+        rho = None if curvature is None else self._vector(curvature, self._rho_default, "curvature")
         lam = min(float(authority), self.config.authority_max)      # λ above authority_max is clipped
         p[L.p_x0] = xa
         p[L.p_lam] = lam
-        p[L.p_rho] = rho
-        p[L.p_eyu] = eyu
-        p[L.p_eyl] = eyl
+        held = self._held               # the stage vectors p holds as defaults: 1 curvature, 2 upper, 4 lower
+        if rho is not None:
+            p[L.p_rho] = rho
+        elif not held & 1:
+            p[L.p_rho] = self._rho_default
+        if eyu is not None:
+            p[L.p_eyu] = eyu
+        elif not held & 2:
+            p[L.p_eyu] = self._eyu_default
+        if eyl is not None:
+            p[L.p_eyl] = eyl
+        elif not held & 4:
+            p[L.p_eyl] = self._eyl_default
+        self._held = (rho is None) | (eyu is None) << 1 | (eyl is None) << 2
         return xa, lam
 
     def _fused_job(self) -> _FusedRti | None:
@@ -272,7 +305,7 @@ class SharedSteeringNMPC:
         self._consecutive = 0
         self._last_pred = pred
         self._last_torque = torque
-        return NmpcSolution(torque, T0, rate, pred, 0, 1, solve_ms, True, max(lam, abs(T0), abs(torque)))
+        return _solution(torque, T0, rate, pred, 0, 1, solve_ms, True, max(lam, abs(T0), abs(torque)))
 
     def _solve_stepwise(self, xa: np.ndarray, lam: float, t0: float) -> NmpcSolution:
         """The solve step by step from Python (the uncompiled backend, IPOPT, and tests that swap parts)."""
