@@ -15,9 +15,24 @@ from sharedenv.world.scenario import Range, ScenarioConfig
 
 __all__ = ["EpisodeSpec", "sample_episode", "overtake_duration"]
 
-def _draw(rng: np.random.Generator, r: Range) -> float:
-    """One uniform draw from [low, high] (exactly low when the range is a point, no draw consumed)."""
-    return float(r[0]) if r[0] == r[1] else float(rng.uniform(r[0], r[1]))
+def _draws(rng: np.random.Generator, ranges: list[Range]) -> list[float]:
+    """One uniform draw from [low, high] for each range in turn (exactly low when the range is a point, no draw
+    consumed), the doubles from one ``rng.random`` call.
+
+    Each value is what ``rng.uniform(low, high)`` returns for the same double u: numpy's ``random_uniform``
+    computes low + (high − low)·u, a product then a sum (tests/world/test_sampling.py compares them).
+    """
+    bounds = [(float(r[0]), float(r[1])) for r in ranges]
+    n = sum(lo != hi for lo, hi in bounds)
+    us = iter(rng.random(n).tolist()) if n else iter(())
+    return [lo if lo == hi else lo + (hi - lo) * next(us) for lo, hi in bounds]
+
+
+_UNIT: Range = (0.0, 1.0)
+"""The range of ``rng.random()`` as a :func:`_draws` entry (0 + (1 − 0)·u is u)."""
+
+_GRID = np.arange(0) * 0.05
+"""The nominal-ego time grid 0, 0.05, ... [s], grown on demand; ``_GRID[:n]`` equals ``np.arange(n) * 0.05``."""
 
 
 # ------------------------------------------------------------------------------------------- sampling
@@ -82,7 +97,11 @@ class EpisodeSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-ready dict: tuples become lists, nan (absent truck / motorcycle) becomes None."""
-        return {name: _plain(getattr(self, name)) for name in _SPEC_FIELDS}
+        out = {name: getattr(self, name) for name in _SPEC_FIELDS}
+        for name, v in out.items():
+            if isinstance(v, tuple) or (isinstance(v, float) and math.isnan(v)):
+                out[name] = _plain(v)
+        return out
 
 
 def _plain(v: Any) -> Any:
@@ -127,55 +146,68 @@ def sample_episode(config: ScenarioConfig, rng: np.random.Generator, ego_length:
     Oncoming cars and the motorcycle are placed so that they meet the ego at their sampled times along the
     nominal ego trajectory (ACC in its lane; a driver who overtakes shifts the meeting by under a second).
     """
+    global _GRID
     c = config
-    ego_speed0 = _draw(rng, c.ego.speed)
-    visibility = _draw(rng, c.driver.visibility)
-    sensor_range = _draw(rng, c.sensor_range)
-    overtake_time = _draw(rng, c.driver.overtake_time)
-    t_truck = c.truck
+    t_truck, onc, m = c.truck, c.oncoming, c.motorcycle
+    # the draws in their fixed order, in two calls: the event's frame, then (once the first meeting's window is
+    # known) the traffic
+    first = [c.ego.speed, c.driver.visibility, c.sensor_range, c.driver.overtake_time]
     if t_truck.enabled:
-        truck_speed = _draw(rng, t_truck.speed)
-        gap0 = _draw(rng, t_truck.gap)
+        first += [t_truck.speed, t_truck.gap]
+    split = onc.early_share > 0.0 or onc.alongside_share > 0.0    # one draw decides the first meeting's window
+    if split:
+        first.append(_UNIT)
+    drawn = _draws(rng, first)
+    ego_speed0, visibility, sensor_range, overtake_time = drawn[:4]
+    if t_truck.enabled:
+        truck_speed, gap0 = drawn[4], drawn[5]
         truck_s0 = c.ego.s0 + 0.5 * (ego_length + t_truck.length) + gap0
         follow_gap = c.acc.standstill_gap + c.acc.time_gap * truck_speed
         t_ot = overtake_duration(follow_gap, t_truck.length, ego_length, truck_speed, c)
     else:
         truck_speed, truck_s0, t_ot = 0.0, math.nan, 0.0
-    speeds, meets = [], []
-    onc = c.oncoming
     window = onc.first_meet
-    if onc.early_share > 0.0 or onc.alongside_share > 0.0:      # one draw decides the first meeting's window
-        u = rng.random()
+    if split:
+        u = drawn[-1]
         if u < onc.early_share:
             window = onc.early_meet
         elif u < onc.early_share + onc.alongside_share:
             window = onc.alongside_meet
-    t_meet = overtake_time + _draw(rng, window)
-    for k in range(c.oncoming.count):
-        if k > 0:
-            t_meet += _draw(rng, c.oncoming.headway)
-        speeds.append(_draw(rng, c.oncoming.speed))
-        meets.append(t_meet)
-    m = c.motorcycle
+    second = [window]
+    for k in range(onc.count):
+        second += [onc.headway, onc.speed] if k > 0 else [onc.speed]
     if m.enabled:
-        moto_speed = _draw(rng, m.speed)
-        inv_t = _draw(rng, m.invasion_time)
-        moto_meet = inv_t + _draw(rng, m.time_to_meet)
-        l_invade = 0.5 * c.road.lane_width - _draw(rng, m.depth)
-        ramp_in, hold, ramp_out = _draw(rng, m.ramp_in), _draw(rng, m.hold), _draw(rng, m.ramp_out)
+        second += [m.speed, m.invasion_time, m.time_to_meet, m.depth, m.ramp_in, m.hold, m.ramp_out]
+    drawn = _draws(rng, second)
+    speeds, meets = [], []
+    t_meet = overtake_time + drawn[0]
+    at = 1
+    for k in range(onc.count):
+        if k > 0:
+            t_meet += drawn[at]
+            at += 1
+        speeds.append(drawn[at])
+        at += 1
+        meets.append(t_meet)
+    if m.enabled:
+        moto_speed, inv_t, to_meet, depth, ramp_in, hold, ramp_out = drawn[at:]
+        moto_meet = inv_t + to_meet
+        l_invade = 0.5 * c.road.lane_width - depth
     else:
         moto_speed = inv_t = moto_meet = l_invade = ramp_in = hold = ramp_out = 0.0
-    t_end = max([c.duration, moto_meet, *meets, 0.0])
+    # the nominal ego up to the last meeting: the trajectory (a causal loop) and its grid are prefixes of the ones
+    # to max(duration, meetings), and every meeting lies at least 0.1 s inside, in the same grid interval
+    last = max([moto_meet, *meets, 0.0])
+    t_end = min(max(c.duration, last), (math.ceil(last / 0.05) + 2) * 0.05)
     ego_nom = _nominal_ego(c, c.ego.s0, ego_speed0, truck_s0, truck_speed, t_truck.length, ego_length, t_end)
-
-    times = np.arange(len(ego_nom)) * 0.05
-
-    def ego_at(t: float) -> float:
-        return float(np.interp(t, times, ego_nom))
-
-    onc_s0 = tuple(ego_at(t) + 0.5 * (ego_length + c.oncoming.length) + v * t
-                   for t, v in zip(meets, speeds, strict=True))
-    moto_s0 = (ego_at(moto_meet) + 0.5 * (ego_length + m.length) + moto_speed * moto_meet
+    n = len(ego_nom)
+    if len(_GRID) < n:
+        _GRID = np.arange(n) * 0.05
+    # the nominal ego's arc length at each meeting, one interpolation for all (elementwise the same)
+    ego_at = np.interp([*meets, moto_meet], _GRID[:n], ego_nom).tolist()
+    onc_s0 = tuple(e + 0.5 * (ego_length + onc.length) + v * t
+                   for e, t, v in zip(ego_at, meets, speeds, strict=False))
+    moto_s0 = (ego_at[-1] + 0.5 * (ego_length + m.length) + moto_speed * moto_meet
                if m.enabled else math.nan)
     unsafe = bool(t_truck.enabled and any(overtake_time <= t <= overtake_time + t_ot for t in meets))
     return EpisodeSpec(

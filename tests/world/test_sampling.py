@@ -1,5 +1,5 @@
-"""The nominal ego trajectory behind the event schedule: acc_trajectory (the ACC law written out) equals the
-acc_acceleration loop bit for bit."""
+"""The event schedule's arithmetic: the nominal ego trajectory (acc_trajectory, the ACC law written out) equals
+the acc_acceleration loop bit for bit, and the batched uniform draws equal numpy's one by one."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sharedenv.world.acc import acc_acceleration
-from sharedenv.world.sampling import _nominal_ego
+from sharedenv.world.sampling import _UNIT, _draws, _nominal_ego
 from sharedenv.world.scenario import load_scenario
 
 
@@ -45,3 +45,24 @@ def test_nominal_ego_equals_the_acc_loop_bit_for_bit(v0: float, v_truck: float, 
     args = (config, 10.0, v0, truck_s0, v_truck, 16.5, 4.6, 40.0)
     got, want = _nominal_ego(*args), _reference(*args)
     assert got.shape == want.shape and got.tobytes() == want.tobytes()
+
+
+_RANGE = st.one_of(
+    st.just(_UNIT),
+    st.floats(-1e3, 1e3).map(lambda x: (x, x)),                        # a point: no draw
+    st.tuples(st.floats(-1e3, 1e3), st.floats(0.0, 1e3)).map(lambda t: (t[0], t[0] + t[1])),
+    st.tuples(st.integers(-50, 50), st.integers(0, 50)).map(lambda t: (t[0], t[0] + t[1])))
+
+
+@settings(max_examples=200, deadline=None)
+@given(ranges=st.lists(_RANGE, max_size=14), seed=st.integers(0, 2**32 - 1))
+def test_batched_draws_equal_numpys_uniform_one_by_one(ranges: list, seed: int) -> None:
+    """``_draws`` returns, bit for bit, what ``rng.uniform`` (``rng.random`` for the unit range) returns draw by
+    draw, skips points, and leaves the generator where the single draws leave it."""
+    one, batch = np.random.default_rng(seed), np.random.default_rng(seed)
+    want = [float(r[0]) if r[0] == r[1] else (one.random() if r is _UNIT else float(one.uniform(r[0], r[1])))
+            for r in ranges]
+    got = _draws(batch, ranges)
+    assert np.array_equal(np.array(got, dtype=float).view(np.int64), np.array(want, dtype=float).view(np.int64))
+    assert all(type(v) is float for v in got)
+    assert one.random() == batch.random()
