@@ -89,7 +89,8 @@ static struct {
   double fval, soft_slack;
   int dense;                         /* M has a non-finite entry: every row is copied and read whole */
   int dirty;                         /* a dense solve wrote M outside the patterns (they hold +0 otherwise) */
-  int unit_prefix;                   /* the working set holds simple bounds only, L = +0, D = 1 */
+  int p;                             /* the first p rows of L are +0 below the diagonal, their D is 1 (unit rows
+                                        added before any other; never in a dense solve) */
 } w;
 
 /* columns where row g of the general block can be non-zero: [row_lo(g), N), then row_slack(g) if >= 0 */
@@ -107,7 +108,7 @@ static double row_dot(const double* a, int ga, const double* b, int gb) {   /* s
   return sum;
 }
 
-static void ldp_reset(void) { w.sing_ind = LDP_EMPTY; w.n_active = 0; w.reuse_ind = 0; w.unit_prefix = 1; }
+static void ldp_reset(void) { w.sing_ind = LDP_EMPTY; w.n_active = 0; w.reuse_ind = 0; w.p = 0; }
 
 static void ldp_add_constraint(int add_ind, double lam);
 static void ldp_remove_constraint(int rm_ind);
@@ -123,12 +124,15 @@ static void update_LDL_add(int add_ind) {
   if (Mi == NULL) sum = 1;
   else sum = row_dot(Mi, gi, Mi, gi);
   w.D[w.n_active] = sum;
-  if (w.n_active == 0) { if (Mi != NULL) w.unit_prefix = 0; return; }   /* DAQP: no singularity test here */
-  if (Mi == NULL && w.unit_prefix) {             /* unit rows: the new column of L is +0, D stays 1 */
+  if (w.n_active == 0) {                         /* DAQP: no singularity test here */
+    if (Mi == NULL && !w.dense) w.p = 1;
+    return;
+  }
+  if (Mi == NULL && w.n_active == w.p && !w.dense) {   /* unit rows only: the new row of L is +0, D stays 1 */
     memset(w.L + new_L_start, 0, w.n_active * sizeof(double));
+    w.p++;
     goto check;
   }
-  w.unit_prefix = 0;
   for (i = 0; i < w.n_active; i++) {
     id = w.WS[i];
     if (IS_SIMPLE(id)) {
@@ -141,11 +145,14 @@ static void update_LDL_add(int add_ind) {
     }
     w.L[new_L_start + i] = sum;
   }
+  int fin = 1;                                   /* the l_j so far are finite */
   for (i = 0, disp = 0; i < w.n_active; i++) {  /* forward substitution l <- L \ (Mk m) */
     sum = w.L[new_L_start + i];
-    for (j = 0; j < i; j++) sum -= w.L[disp++] * w.L[new_L_start + j];
+    if (i < w.p && fin && sum != 0) disp += i;   /* a +0 row: each sum - (+0 · l_j) is sum */
+    else for (j = 0; j < i; j++) sum -= w.L[disp++] * w.L[new_L_start + j];
     w.L[new_L_start + i] = sum;
     disp++;
+    if (!isfinite(sum)) fin = 0;
   }
   sum = w.D[w.n_active];
   for (i = 0, disp = new_L_start; i < w.n_active; i++, disp++) {
@@ -158,7 +165,7 @@ check:
   if (w.D[w.n_active] < w.s->zero_tol || (w.n_active >= LDP_N + ns_active)) {
     w.sing_ind = w.n_active;
     w.D[w.n_active] = 0;
-    w.unit_prefix = 0;
+    if (w.p > w.n_active) w.p = w.n_active;      /* a zero D is no unit row */
   }
 }
 
@@ -204,7 +211,7 @@ static void pivot_last(void) {
 }
 
 static void ldp_remove_constraint(int rm_ind) {
-  w.unit_prefix = 0;
+  if (rm_ind < w.p) w.p--;                       /* the later unit rows stay +0 (their updates add +0 · w) */
   SET_INACTIVE(w.WS[rm_ind]);
   update_LDL_remove(rm_ind);
   (w.n_active)--;
@@ -319,19 +326,29 @@ static int remove_blocking(void) {
 static void compute_CSP(void) {
   int i, j, disp, start_disp;
   double sum;
+  /* the rows (forward) and columns (backward) of the p unit rows hold +0 among themselves: where every term is
+     +0 times a finite value, a non-zero sum keeps its value and the terms are skipped */
+  int fin = 1;
+  for (j = 0; j < w.reuse_ind && j < w.p; j++) if (!isfinite(w.xldl[j])) fin = 0;
   for (i = w.reuse_ind, disp = ARSUM(w.reuse_ind); i < w.n_active; i++) {
     sum = IS_LOWER(w.WS[i]) ? -w.dlower[w.WS[i]] : -w.dupper[w.WS[i]];
-    for (j = 0; j < i; j++) sum -= w.L[disp++] * w.xldl[j];
+    if (i < w.p && fin && sum != 0) disp += i;
+    else for (j = 0; j < i; j++) sum -= w.L[disp++] * w.xldl[j];
     disp++;
     w.xldl[i] = sum;
+    if (!isfinite(sum)) fin = 0;
   }
   for (i = w.reuse_ind; i < w.n_active; i++) w.zldl[i] = w.xldl[i] / w.D[i];
   start_disp = ARSUM(w.n_active) - 1;
+  fin = 1;                                         /* lam_star[i + 1 .. p - 1] are finite */
   for (i = w.n_active - 1; i >= 0; i--) {
     sum = w.zldl[i];
     disp = start_disp--;
-    for (j = w.n_active - 1; j > i; j--) { sum -= w.lam_star[j] * w.L[disp]; disp -= j; }
+    const int stop = i < w.p ? w.p : i + 1;        /* rows j < stop of column i are unit rows: +0 */
+    for (j = w.n_active - 1; j >= stop; j--) { sum -= w.lam_star[j] * w.L[disp]; disp -= j; }
+    if (!(fin && sum != 0)) for (; j > i; j--) { sum -= w.lam_star[j] * w.L[disp]; disp -= j; }
     w.lam_star[i] = sum;
+    if (i < w.p && !isfinite(sum)) fin = 0;
   }
   w.reuse_ind = w.n_active;
 }
