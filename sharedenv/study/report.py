@@ -688,13 +688,15 @@ def safety_figure(kpis: Mapping[str, Any]) -> Any:
             h = [0.0 if v is None else max(0.0, v) for v in vals]
             ax.bar(xs, h, width, label=label, color=color, alpha=0.45 if hatched else 0.95,
                    hatch="//" if hatched else None, edgecolor="0.3", linewidth=0.5)
-            for xi, v, ci in zip(xs, vals, cis, strict=True):
+            bars = [(xi, v, max(0.0, v - ci[0]), max(0.0, ci[1] - v))
+                    for xi, v, ci in zip(xs, vals, cis, strict=True) if v is not None and ci is not None]
+            for xi, v in zip(xs, vals, strict=True):
                 if v is None:
                     ax.text(xi, 1.0, "n/a", ha="center", va="bottom", fontsize=6, rotation=90)
-                elif ci is not None:
-                    ax.errorbar(xi, v, yerr=[[max(0.0, v - ci[0])], [max(0.0, ci[1] - v)]], color="k", lw=0.8,
-                                capsize=2)
-        ax.set_xticks(x, [k.replace("_", " ") for k in keys])
+            if bars:                                # the series' intervals in one call (one artist set)
+                bx, by, lo, hi = (list(c) for c in zip(*bars, strict=True))
+                ax.errorbar(bx, by, yerr=[lo, hi], fmt="none", ecolor="k", elinewidth=0.8, capsize=2)
+        ax.set_xticks(x, [k.replace("_", "\n") for k in keys])
         ax.set_ylim(0.0, 105.0)
         ax.set_title(f"{conv} counts" + (" (paper's convention)" if conv == "overlapping" else
                                          " (crash > near miss > off-road > safe)"), fontsize=9)

@@ -19,9 +19,12 @@ What differs is only what the arithmetic does not see:
   exact zeros of the kernel's output, every sum they would enter starts at +0 (so adding ±0 never changes it,
   and no sum is −0), and products with them are skipped only while M, u and λ* are finite (else the dense loop
   runs, as DAQP's would). The copy holds +0 there, DAQP's 0 · scaling, for the reads of single entries;
-* a working set that holds simple bounds only, as the cold set does (every slack at its lower bound), is
-  factored without arithmetic: its L is all +0 and its D all 1, which is what DAQP's recursive update computes
-  for unit rows (each addition's products are ±0 and every difference +0 − ±0 = +0).
+* the simple bounds that lead the working set (the cold set: every slack at its lower bound, added first) are
+  unit rows: their rows of L are +0 and their D is 1, which is what DAQP's recursive update computes for them
+  (each addition's products are ±0, every difference +0 − ±0 = +0) and keeps through removals (an update adds
+  +0 · w). They are added without arithmetic, and the substitutions skip their +0 entries wherever the sum
+  they would enter is non-zero and the other factors are finite (x − ±0 = x for every x ≠ 0; at a zero sum the
+  terms run, so signed zeros come out as DAQP's).
 
 The entries are ``nmpc_ldp_solve(res, qp, settings)``, called by ``sharedenv_nmpc_solve`` with the job's DAQP
 structs (layout of :mod:`sharedenv.control.nmpc.daqp`), and ``sharedenv_nmpc_ldp`` (the same, exported for the
