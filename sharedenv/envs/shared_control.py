@@ -260,6 +260,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._arm_meta: tuple[ArmParams, dict[str, Any]] | None = None
         self.episode_log = EpisodeLog()
         self._started = False
+        self._stage_key: tuple[float, float] | None = None
+        self._stage_curvature: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -280,7 +282,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         if arm is not None and not isinstance(arm, ArmParams):
             raise TypeError(f"reset option driver_arm = {arm!r}: expected sharedenv.config.ArmParams")
         arm = arm if arm is not None else self._base_arm      # an option applies to this episode only
-        if arm != self.plant_config.arm:
+        if arm is not self.plant_config.arm and arm != self.plant_config.arm:
             self.plant_config = dataclasses.replace(self.plant_config, arm=arm)
             self.plant = ExecutionLoop(self.plant_config)
         if seed is not None:
@@ -317,10 +319,13 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._t_last = spec.duration - 1e-9
         pieces = road.pieces
         self._one_curvature = one = pieces[0][2] if len(pieces) == 1 else None   # a one-piece road: its curvature
-        self._stage_curvature: np.ndarray | None = None     # and then the NMPC stages' (the values of
-        if one is not None:                                   # road.curvature_profile), read-only
+        key = None if one is None else (one, math.copysign(1.0, one))    # and then the NMPC stages' (the values
+        if key is None:                                                    # of road.curvature_profile), read-only,
+            self._stage_curvature = None                                   # built again only for another value
+        elif key != self._stage_key:
             self._stage_curvature = np.full(self._horizon + 1, one)
             self._stage_curvature.flags.writeable = False
+        self._stage_key = key
         self._visibility = spec.visibility
         self._set_speed = spec.acc_set_speed
         self._progress_scale = spec.acc_set_speed * self._dt
