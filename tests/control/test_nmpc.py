@@ -10,6 +10,7 @@ Golden regeneration (after an intended change of the problem or the solver):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -582,7 +583,8 @@ def _ldp_results(solver: SharedSteeringNMPC, out: np.ndarray, sense: np.ndarray,
     return got
 
 
-@pytest.mark.parametrize("cfg", [CORRECTIVE_NMPC, EVASIVE_NMPC], ids=["corrective", "evasive"])
+@pytest.mark.parametrize("cfg", [CORRECTIVE_NMPC, EVASIVE_NMPC, dataclasses.replace(CORRECTIVE_NMPC, N=13)],
+                         ids=["corrective", "evasive", "horizon-13"])
 def test_compiled_ldp_solver_returns_daqps_bits(cfg):
     """The kernel library's QP solver transcribes DAQP v0.5.0 (sharedenv/control/nmpc/ldp.py): on the QPs of
     random problems, with perturbed bounds, working sets and settings, zero rows, equal and crossing bounds and
@@ -643,8 +645,6 @@ def test_compiled_ldp_solver_returns_daqps_bits(cfg):
 
 
 def test_hot_path_solution_equals_the_dataclass_and_stays_frozen():
-    import dataclasses
-
     from sharedenv.control.nmpc.solver import NmpcSolution, _solution
 
     pred = np.arange(6.0)
