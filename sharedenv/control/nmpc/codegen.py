@@ -307,10 +307,11 @@ class _FusedRti:
                         ctypes.addressof(daqp.settings), self.pred.ctypes.data, scratch, scratch + L.N * item,
                         scratch + 2 * L.N * item, self.result.ctypes.data, gemv)
         self.address = ctypes.addressof(self.job)
-        self._solve = kernel.solve
+        self.solve = kernel.solve
+        """The C entry; ``solve(address)`` is the call (what ``self()`` does, one Python frame less)."""
 
     def __call__(self) -> int:
-        return self._solve(self.address)  # type: ignore[no-any-return]
+        return self.solve(self.address)  # type: ignore[no-any-return]
 
 
 def solve_batch(jobs: list[_FusedRti]) -> None:

@@ -64,6 +64,7 @@ class NmpcSolution:
 
 
 _new = object.__new__
+_clock = time.perf_counter
 
 
 def _solution(torque: float, torque_start: float, torque_rate: float, predicted: np.ndarray, status: int,
@@ -247,11 +248,11 @@ class SharedSteeringNMPC:
             ValueError: a wrong shape of ``x0`` (NX,) or of the (N+1,) stage vectors. Numeric trouble never
                 raises: it returns a fallback solution (status 1 or 2).
         """
-        t0 = time.perf_counter()
+        t0 = _clock()
         xa, lam = self._pack(x0, authority, ey_upper, ey_lower, curvature)
-        fused = self._fused_job()
-        if fused is not None:
-            fused()
+        fused = self._fused
+        if fused is not None and fused.kernel is self._cfun and fused.daqp is self._daqp:   # see _fused_job
+            fused.solve(fused.address)
             return self._fused_solution(fused, xa, lam, t0)
         return self._solve_stepwise(xa, lam, t0)
 
@@ -300,7 +301,7 @@ class SharedSteeringNMPC:
             self.last_qp_iterations = int(iters)
         if code != 0.0:
             return self._fallback(xa, lam, t0)
-        solve_ms = (time.perf_counter() - t0) * 1e3 / share
+        solve_ms = (_clock() - t0) * 1e3 / share
         pred = fused.pred.copy()
         self._consecutive = 0
         self._last_pred = pred
