@@ -6,13 +6,15 @@ solver for embedded quadratic programming using recursive LDLᵀ updates", IEEE 
 transcribes the path that ``daqp_quadprog`` of DAQP v0.5.0 (the version the casadi wheel ships as ``libdaqp.so``;
 MIT licence, © 2022 Daniel Arnström, reproduced in the C source) takes for this problem: H = f = NULL, no soft or
 binary constraints, no proximal iterations. Every floating-point operation is DAQP's, in DAQP's order, so the solver
-returns the library's bits (x, λ, exit flag and iteration count; tested against ``libdaqp.so`` on the QPs of closed
-loops, with perturbed bounds and working sets).
+returns the library's bits (x, λ, exit flag and iteration count; tested against ``libdaqp.so`` on the QPs of random
+problems with perturbed bounds, working sets and settings).
 
 What differs is only what the arithmetic does not see:
 
 * the workspace is static and reused (DAQP allocates and frees it in every call; M alone is 130 kB, which
-  glibc maps and unmaps each time);
+  glibc maps and unmaps each time). Like the kernel's work arrays it is shared by the controllers of one
+  configuration, which the library's GIL-keeping calls serialise; nothing of it carries from one solve to the
+  next;
 * the copy of M is normalised in the same pass that copies it;
 * the rows of M are read only where they can be non-zero: row g of the rate block has columns [g, N), every
   other row columns [0, N), and the soft rows one slack column (see the kernel's M). The entries skipped are
