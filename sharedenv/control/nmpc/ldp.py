@@ -13,8 +13,8 @@ What differs is only what the arithmetic does not see:
 
 * the workspace is static and reused (DAQP allocates and frees it in every call; M alone is 130 kB, which
   glibc maps and unmaps each time). Like the kernel's work arrays it is shared by the controllers of one
-  configuration, which the library's GIL-keeping calls serialise; nothing of it carries from one solve to the
-  next;
+  configuration, which the library's GIL-keeping calls serialise; no solve reads what an earlier one left (the
+  copy of M is +0 outside the patterns again after a dense solve);
 * the copy of M is normalised in the same pass that copies it;
 * the rows of M are read only where they can be non-zero: row g of the rate block has columns [g, N), every
   other row columns [0, N), and the soft rows one slack column (see the kernel's M). The entries skipped are
