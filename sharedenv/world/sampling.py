@@ -97,10 +97,12 @@ class EpisodeSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-ready dict: tuples become lists, nan (absent truck / motorcycle) becomes None."""
-        out = {name: getattr(self, name) for name in _SPEC_FIELDS}
+        out = dict(self.__dict__)           # the fields in declaration order (a frozen dataclass, no slots)
         for name, v in out.items():
-            if isinstance(v, tuple) or (isinstance(v, float) and math.isnan(v)):
+            if type(v) is tuple:
                 out[name] = _plain(v)
+            elif v != v:                    # nan (the fields are str, bool, int, float and tuples)
+                out[name] = None
         return out
 
 
