@@ -280,17 +280,49 @@ static int add_infeasible(void) {
   }
   int whole = w.dense;
   for (k = 0; k < LDP_N; k++) if (!isfinite(w.u[k])) whole = 1;
+  /* M u for the general rows the search reads, before it (each sum as the single-row loop adds it, k ascending):
+     the rows below the rate block share their columns [0, N), so four of them run side by side, one register
+     each (four independent chains instead of one) */
+  double mu[MA];
+  int todo[MA], n_todo = 0;
+  const double* u = w.u;
+  for (int g = 0; g < MA; g++) {
+    if (w.sense[LDP_N + g] & 5) continue;
+    if (whole || g < N) {
+      const double* Mg = w.M + NV * g;
+      double sum = 0;
+      if (whole) { for (k = 0; k < LDP_N; k++) sum += Mg[k] * u[k]; }
+      else { for (k = row_lo(g); k < N; k++) sum += Mg[k] * u[k]; }   /* rate rows: no slack column */
+      mu[g] = sum;
+    } else todo[n_todo++] = g;
+  }
+  int t = 0;
+  for (; t + 4 <= n_todo; t += 4) {
+    const int g0 = todo[t], g1 = todo[t + 1], g2 = todo[t + 2], g3 = todo[t + 3];
+    const double *a0 = w.M + NV * g0, *a1 = w.M + NV * g1, *a2 = w.M + NV * g2, *a3 = w.M + NV * g3;
+    double s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+    for (k = 0; k < N; k++) {
+      const double uk = u[k];
+      s0 += a0[k] * uk; s1 += a1[k] * uk; s2 += a2[k] * uk; s3 += a3[k] * uk;
+    }
+    int c;
+    if ((c = row_slack(g0)) >= 0) s0 += a0[c] * u[c];
+    if ((c = row_slack(g1)) >= 0) s1 += a1[c] * u[c];
+    if ((c = row_slack(g2)) >= 0) s2 += a2[c] * u[c];
+    if ((c = row_slack(g3)) >= 0) s3 += a3[c] * u[c];
+    mu[g0] = s0; mu[g1] = s1; mu[g2] = s2; mu[g3] = s3;
+  }
+  for (; t < n_todo; t++) {
+    const int g = todo[t], c = row_slack(g);
+    const double* Mg = w.M + NV * g;
+    double sum = 0;
+    for (k = 0; k < N; k++) sum += Mg[k] * u[k];
+    if (c >= 0) sum += Mg[c] * u[c];
+    mu[g] = sum;
+  }
   for (j = LDP_N; j < LDP_M; j++) {
     if (w.sense[j] & 5) continue;
-    const int g = j - LDP_N;
-    const double* Mg = w.M + NV * g;
-    Mu = 0;
-    if (whole) { for (k = 0; k < LDP_N; k++) Mu += Mg[k] * w.u[k]; }
-    else {
-      const int s = row_slack(g);
-      for (k = row_lo(g); k < N; k++) Mu += Mg[k] * w.u[k];
-      if (s >= 0) Mu += Mg[s] * w.u[s];
-    }
+    Mu = mu[j - LDP_N];
     min_cand = w.dupper[j] - Mu;
     if (min_cand < min_val && min_cand < ep * w.scaling[j]) { add_ind = j; isupper = 1; min_val = min_cand; }
     else {
