@@ -6,9 +6,17 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
 """The source checkout."""
+
+settings.register_profile("reproducible", derandomize=True, database=None)
+"""The default: every run draws the same examples (a property test fails or passes the same way on every machine
+and every run of the suite; `make test` and CI use it)."""
+settings.register_profile("explore", derandomize=False)
+"""``pytest --hypothesis-profile=explore``: new random examples each run, with hypothesis's example database."""
+settings.load_profile("reproducible")
 
 
 @pytest.fixture(scope="session")

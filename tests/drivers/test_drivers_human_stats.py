@@ -61,9 +61,15 @@ def test_lane_change_duration_of_a_quintic_profile(duration, t0):
     t = np.arange(0, t0 + duration + 5.0, DT)
     y = np.array([3.5 * quintic((tk - t0) / duration) for tk in t])
     (d,) = hs.lane_change_durations(y, DT, 3.5, tol=0.1)
-    # within 0.1 m of each centre: quintic(tau) = 0.1/3.5 at tau ~ 0.0 + ... -> measured ≈ (1 - 2 tau*) T
-    tau = next(k / 10000 for k in range(10000) if quintic(k / 10000) > 0.1 / 3.5)
-    assert d == pytest.approx((1 - 2 * tau) * duration, abs=2 * DT)
+    # within 0.1 m of each centre until quintic(tau) = 0.1/3.5 (and from 1 - tau on, by symmetry): the change
+    # lasts (1 - 2 tau) T; the measured one runs from the last sample before to the first sample after, so it is
+    # longer by less than one sample period at each end
+    lo, hi = 0.0, 0.5
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if quintic(mid) <= 0.1 / 3.5 else (lo, mid)
+    exact = (1 - 2 * hi) * duration
+    assert exact - 1e-9 <= d <= exact + 2 * DT + 1e-9
 
 
 def test_an_aborted_lane_change_is_not_a_lane_change():
