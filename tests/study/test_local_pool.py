@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import queue
 from types import SimpleNamespace
 
 import pytest
@@ -19,13 +20,32 @@ def test_start_brings_up_every_worker_once_and_ready_names_them():
         pool.start(1)                              # one worker runs in this process: no pool
         assert pool.ready() == []
         pool.start(2)
-        ready = pool.ready(timeout=120.0)
+        try:
+            ready = pool.ready(timeout=120.0)
+        except queue.Empty:
+            pytest.fail(f"the workers did not report within 120 s: {_pool_state(pool)}")
         pids = [pid for pid, _ in ready]
         assert len(set(pids)) == 2 and os.getpid() not in pids
         assert ready[0][1] <= ready[1][1]          # in the order they came up
         pool.start(2)                              # the pool exists: nothing new is started
         assert list(pool([], 2)) == []
     assert pool.ready() == []                      # closed
+
+
+def _pool_state(pool: LocalPool) -> str:
+    """What a hung start-up looks like: each worker process (pid, alive, exit code) and the fork server."""
+    from multiprocessing import forkserver
+
+    executor = pool._pool
+    procs = [] if executor is None else [(p.pid, p.is_alive(), p.exitcode) for p in executor._processes.values()]
+    server = forkserver._forkserver._forkserver_pid
+    alive = None
+    if server is not None:
+        try:
+            alive = os.waitpid(server, os.WNOHANG) == (0, 0)
+        except ChildProcessError:
+            alive = False
+    return f"workers (pid, alive, exit code) {procs}; fork server pid {server}, alive {alive}"
 
 
 @pytest.mark.skipif("forkserver" not in multiprocessing.get_all_start_methods(), reason="no fork server here")
