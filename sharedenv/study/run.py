@@ -208,6 +208,8 @@ class LocalPool:
         self._size = 0
         self._ready: Any = None
         """Queue on which every worker reports ``(pid, time.time())`` when its initializer has finished."""
+        self._started: Any = None
+        """Shared count of the workers whose initializer has finished."""
         self._lock = threading.Lock()
 
     def _executor(self, workers: int) -> ProcessPoolExecutor:
@@ -215,20 +217,25 @@ class LocalPool:
             if self._pool is None:
                 ctx = _pool_context()
                 self._ready = ctx.Queue()
+                self._started = ctx.Value("i", 0)
                 self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                                 initargs=(self._ready,))
+                                                 initargs=(self._ready, self._started))
                 self._size = workers
             return self._pool
 
     def start(self, workers: int) -> None:
         """Create the pool and start its ``workers`` processes now (nothing for ``workers <= 1`` or a pool that
         exists already): they come up in the background while this process does its own work (reading the
-        configuration, checking the stored episodes)."""
+        configuration, checking the stored episodes).
+
+        The executor starts a process for a task only while no worker is idle, so each of the ``workers`` start
+        tasks holds its worker until every worker has come up (:func:`_wait_for_workers`): none is idle before
+        the last one is started, whatever the timing."""
         if workers <= 1 or self._pool is not None:
             return
         pool = self._executor(workers)
-        for _ in range(workers):     # the executor starts one process per task while none is idle
-            pool.submit(int)
+        for _ in range(workers):
+            pool.submit(_wait_for_workers, workers)
 
     def ready(self, timeout: float = 60.0) -> list[tuple[int, float]]:
         """Wait until every worker of the pool has started; ``(pid, time.time() at which its initializer had
@@ -274,13 +281,32 @@ def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[Episo
         yield from pool(batches, workers)
 
 
-def _worker_init(ready: Any) -> None:
+_STARTED: Any = None
+"""In a pool worker: the pool's shared count of started workers (set by :func:`_worker_init`)."""
+
+_START_WAIT = 60.0
+"""Longest a start task waits for the other workers [s] (a worker that never comes up does not hold the rest)."""
+
+
+def _worker_init(ready: Any, started: Any) -> None:
     """Pool-worker initializer: ignore Ctrl-C (the main process stops the pool), load the env code and its
     compiled kernels before the first batch arrives (already loaded in a worker forked from the fork server),
-    then report ``(pid, time.time())`` on ``ready``."""
+    then count this worker in ``started`` and report ``(pid, time.time())`` on ``ready``."""
+    global _STARTED
     _ignore_sigint()
     import sharedenv.envs.shared_control  # noqa: F401
+    _STARTED = started
+    with started.get_lock():
+        started.value += 1
     ready.put((os.getpid(), time.time()))
+
+
+def _wait_for_workers(workers: int) -> None:
+    """A start task (:meth:`LocalPool.start`): return once ``workers`` workers have started, or after
+    :data:`_START_WAIT` s."""
+    deadline = time.monotonic() + _START_WAIT
+    while _STARTED is not None and _STARTED.value < workers and time.monotonic() < deadline:
+        time.sleep(0.002)
 
 
 def _ignore_sigint() -> None:

@@ -32,6 +32,35 @@ def test_start_brings_up_every_worker_once_and_ready_names_them():
     assert pool.ready() == []                      # closed
 
 
+def test_start_brings_up_every_worker_even_when_the_first_is_idle_before_the_second_is_asked_for(monkeypatch):
+    """The executor starts a process for a task only while no worker is idle. Each start task is submitted here
+    only after the previous one finished (or 0.5 s passed): a start task that returned at once would leave the
+    first worker idle and the pool with one process."""
+    import concurrent.futures
+
+    real = LocalPool._executor
+
+    def slow_submits(self: LocalPool, workers: int):  # type: ignore[no-untyped-def]
+        executor = real(self, workers)
+        previous: list = []
+
+        class Paced:
+            def submit(self, fn, *args):  # type: ignore[no-untyped-def]
+                if previous:
+                    concurrent.futures.wait(previous, timeout=0.5)
+                previous[:] = [executor.submit(fn, *args)]
+                return previous[0]
+
+        return Paced()
+
+    with LocalPool() as pool:
+        monkeypatch.setattr(LocalPool, "_executor", slow_submits)
+        pool.start(2)
+        monkeypatch.undo()
+        assert len(pool._pool._processes) == 2
+        assert len(pool.ready(timeout=60.0)) == 2
+
+
 def _pool_state(pool: LocalPool) -> str:
     """What a hung start-up looks like: each worker process (pid, alive, exit code) and the fork server."""
     from multiprocessing import forkserver
