@@ -31,8 +31,11 @@ def _draws(rng: np.random.Generator, ranges: list[Range]) -> list[float]:
 _UNIT: Range = (0.0, 1.0)
 """The range of ``rng.random()`` as a :func:`_draws` entry (0 + (1 − 0)·u is u)."""
 
-_GRID = np.arange(0) * 0.05
-"""The nominal-ego time grid 0, 0.05, ... [s], grown on demand; ``_GRID[:n]`` equals ``np.arange(n) * 0.05``."""
+_NOMINAL_DT = 0.05
+"""Time step of the nominal ego trajectory the meetings are placed on [s]."""
+
+_GRID = np.arange(0) * _NOMINAL_DT
+"""Its time grid 0, dt, 2 dt, ... [s], grown on demand; ``_GRID[:n]`` equals ``np.arange(n) * dt``."""
 
 
 # ------------------------------------------------------------------------------------------- sampling
@@ -132,7 +135,7 @@ def overtake_duration(gap: float, truck_length: float, ego_length: float, v_truc
 
 
 def _nominal_ego(config: ScenarioConfig, ego_s0: float, v0: float, truck_s0: float, v_truck: float,
-                 truck_length: float, ego_length: float, t_end: float, dt: float = 0.05) -> np.ndarray:
+                 truck_length: float, ego_length: float, t_end: float, dt: float = _NOMINAL_DT) -> np.ndarray:
     """Nominal ego arc length at times 0, dt, ... t_end (ACC in its lane behind a constant-speed truck)."""
     n = int(math.ceil(t_end / dt)) + 1
     acc = config.acc
@@ -200,11 +203,11 @@ def sample_episode(config: ScenarioConfig, rng: np.random.Generator, ego_length:
     # the nominal ego up to the last meeting: the trajectory (a causal loop) and its grid are prefixes of the ones
     # to max(duration, meetings), and every meeting lies at least 0.1 s inside, in the same grid interval
     last = max([moto_meet, *meets, 0.0])
-    t_end = min(max(c.duration, last), (math.ceil(last / 0.05) + 2) * 0.05)
+    t_end = min(max(c.duration, last), (math.ceil(last / _NOMINAL_DT) + 2) * _NOMINAL_DT)
     ego_nom = _nominal_ego(c, c.ego.s0, ego_speed0, truck_s0, truck_speed, t_truck.length, ego_length, t_end)
     n = len(ego_nom)
     if len(_GRID) < n:
-        _GRID = np.arange(n) * 0.05
+        _GRID = np.arange(n) * _NOMINAL_DT
     # the nominal ego's arc length at each meeting, one interpolation for all (elementwise the same)
     ego_at = np.interp([*meets, moto_meet], _GRID[:n], ego_nom).tolist()
     onc_s0 = tuple(e + 0.5 * (ego_length + onc.length) + v * t
