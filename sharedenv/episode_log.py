@@ -206,13 +206,18 @@ class EpisodeLog:
         new._packed = self._packed      # frozen
         return new
 
+    def _valid_packed(self) -> _Packed | None:
+        """The packed form the log was unpickled from, if it still describes the log (``meta`` unchanged since;
+        an append drops it)."""
+        packed = self._packed
+        return packed if packed is not None and packed.meta_key == _meta_key(self.meta) else None
+
     def _packed_now(self) -> _Packed:
-        """The packed form of the log as it is now (the one it was unpickled from unless ``meta`` changed since;
-        a log is packed anew for every pickling: it may still grow)."""
-        key = _meta_key(self.meta)
-        if self._packed is not None and self._packed.meta_key == key:
-            return self._packed
-        return _Packed(key, len(self), self._digest(), npz_bytes(self._npz_arrays()))
+        """The packed form of the log as it is now (a log is packed anew for every pickling: it may still grow)."""
+        packed = self._valid_packed()
+        if packed is not None:
+            return packed
+        return _Packed(_meta_key(self.meta), len(self), self._digest(), npz_bytes(self._npz_arrays()))
 
     def _npz_arrays(self) -> dict[str, Any]:
         return {"meta": np.array(json.dumps(self.meta, sort_keys=True)), **self.columns}
@@ -220,9 +225,8 @@ class EpisodeLog:
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | Path) -> Path:
         """Write the compressed .npz atomically (temp file + rename); the same log gives the same bytes."""
-        if self._packed is not None and self._packed.meta_key == _meta_key(self.meta):
-            return write_atomic(path, self._packed.npz)
-        return write_atomic(path, npz_bytes(self._npz_arrays()))
+        packed = self._valid_packed()
+        return write_atomic(path, packed.npz if packed is not None else npz_bytes(self._npz_arrays()))
 
     @classmethod
     def load(cls, path: str | Path) -> EpisodeLog:
@@ -232,9 +236,8 @@ class EpisodeLog:
 
     def digest(self) -> str:
         """SHA-256 over the reproducible columns (bit patterns) and meta: equal logs <=> equal digests."""
-        if self._packed is not None and self._packed.meta_key == _meta_key(self.meta):
-            return self._packed.digest
-        return self._digest()
+        packed = self._valid_packed()
+        return packed.digest if packed is not None else self._digest()
 
     def _digest(self) -> str:
         h = hashlib.sha256()
@@ -243,7 +246,7 @@ class EpisodeLog:
                 continue
             h.update(k.encode())
             h.update(np.ascontiguousarray(self.columns[k]).tobytes())
-        h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
+        h.update(_meta_key(self.meta).encode())
         return h.hexdigest()
 
 
@@ -258,6 +261,7 @@ class _Packed:
 
 
 def _meta_key(meta: Mapping[str, Any]) -> str:
+    """``meta`` as the text the digest hashes (also what tells whether a packed form still holds)."""
     return json.dumps(meta, sort_keys=True, default=str)
 
 

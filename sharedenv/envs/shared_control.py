@@ -260,7 +260,6 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._arm_meta: tuple[ArmParams, dict[str, Any]] | None = None
         self.episode_log = EpisodeLog()
         self._started = False
-        self._stage_key: tuple[float, float] | None = None
         self._stage_curvature: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------------------ reset
@@ -319,13 +318,12 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._t_last = spec.duration - 1e-9
         pieces = road.pieces
         self._one_curvature = one = pieces[0][2] if len(pieces) == 1 else None   # a one-piece road: its curvature
-        key = None if one is None else (one, math.copysign(1.0, one))    # and then the NMPC stages' (the values
-        if key is None:                                                    # of road.curvature_profile), read-only,
-            self._stage_curvature = None                                   # built again only for another value
-        elif key != self._stage_key:
+        stages = self._stage_curvature       # and then the NMPC stages' (the values of road.curvature_profile),
+        if one is None:                      # read-only, built again only for another value (its sign of zero too)
+            self._stage_curvature = None
+        elif stages is None or stages[0] != one or math.copysign(1.0, stages[0]) != math.copysign(1.0, one):
             self._stage_curvature = np.full(self._horizon + 1, one)
             self._stage_curvature.flags.writeable = False
-        self._stage_key = key
         self._visibility = spec.visibility
         self._set_speed = spec.acc_set_speed
         self._progress_scale = spec.acc_set_speed * self._dt
