@@ -14,7 +14,7 @@ from sharedenv.config import ACTION_MODES
 from sharedenv.kpi import USE_CASES
 from sharedenv.study.jobs import DEFAULT_EPISODES, StudyConfig, StudyConfigError, make_jobs
 from sharedenv.study.report import MIN_EVENTS
-from sharedenv.study.run import kpi_table, run_study
+from sharedenv.study.run import WorkerLostError, kpi_table, run_study
 from sharedenv.validation import ConfigError
 from sharedenv.world.scenario import ScenarioConfig, load_scenario
 
@@ -135,6 +135,9 @@ def _study_cli(args: argparse.Namespace) -> int:
         print(f"interrupted: finished episodes are kept in {config.out}/episodes; rerun the same command to "
               "resume", file=sys.stderr)
         return 130
+    except WorkerLostError as exc:
+        print(f"{parser.prog}: error: {exc} (in {config.out}/episodes)", file=sys.stderr)
+        return 1
     print(kpi_table(result.kpis))
     print()
     label = "correction" if config.use_case == "corrective" else "evasion"

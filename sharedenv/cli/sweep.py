@@ -10,6 +10,7 @@ from typing import Any
 
 from sharedenv.cli.study import positive_int
 from sharedenv.study.jobs import StudyConfigError, make_jobs
+from sharedenv.study.run import WorkerLostError
 from sharedenv.study.sweep import SweepError, load_sweep, run_sweep
 
 __all__ = ["add_parser"]
@@ -41,6 +42,9 @@ def _sweep_cli(args: argparse.Namespace) -> int:
         print(f"interrupted: finished episodes are kept under {out}/studies; rerun to resume",
               file=sys.stderr)
         return 130
+    except WorkerLostError as exc:
+        print(f"{parser.prog}: error: {exc} (under {out}/studies)", file=sys.stderr)
+        return 1
     print((out / "sweep.md").read_text(encoding="utf-8"))
     print(f"table: {out / 'sweep.md'} (.csv, .json), plot: {out / 'sweep.png'}")
     return 0

@@ -43,8 +43,10 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -65,8 +67,8 @@ from sharedenv.world.scenario import ScenarioConfig
 if TYPE_CHECKING:   # the report (statistics, scipy) is imported where it is used: pool workers never need it
     from sharedenv.study.report import EpisodeRecord
 
-__all__ = ["StudyResult", "Backend", "LocalPool", "run_episode", "run_batch", "local_backend", "run_study",
-           "kpi_table", "default_batch_size", "local_batch_size"]
+__all__ = ["StudyResult", "Backend", "LocalPool", "WorkerLostError", "run_episode", "run_batch", "local_backend",
+           "run_study", "kpi_table", "default_batch_size", "local_batch_size"]
 
 
 _ENV_CACHE: dict[tuple[str, str, str, str], Any] = {}
@@ -234,8 +236,11 @@ class LocalPool:
         if workers <= 1 or self._pool is not None:
             return
         pool = self._executor(workers)
-        for _ in range(workers):
-            pool.submit(_wait_for_workers, workers)
+        try:
+            for _ in range(workers):
+                pool.submit(_wait_for_workers, workers)
+        except (BrokenProcessPool, OSError):   # a worker died at once: the first call restarts the pool
+            pass
 
     def ready(self, timeout: float = 60.0) -> list[tuple[int, float]]:
         """Wait until every worker of the pool has started; ``(pid, time.time() at which its initializer had
@@ -246,20 +251,71 @@ class LocalPool:
         return sorted(reports, key=lambda r: r[1])
 
     def __call__(self, batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
+        """Run the batches on the pool and yield each one's results as it finishes.
+
+        A worker that dies (killed, out of memory, a crash in compiled code) breaks the whole executor: every
+        batch not yet yielded is then run again on a new pool, with a ``RuntimeWarning`` (a batch is a pure
+        function of its jobs, so the results are the same). After :data:`_RESTARTS` restarts in a row with no
+        batch finishing in between, :class:`WorkerLostError` names the batches left."""
         if workers <= 1 or (len(batches) <= 1 and self._pool is None):
             for b in batches:
                 yield run_batch(b)
             return
-        pool = self._executor(workers)
-        pending = {pool.submit(run_batch, b) for b in batches}
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    yield fut.result()
-        finally:
-            for fut in pending:
-                fut.cancel()
+        todo = dict(enumerate(batches))
+        restarts = 0
+        while todo:
+            pool = self._executor(workers)
+            futures: dict[Future[list[EpisodeResult]], int] = {}
+            lost: BaseException | None = None
+            try:
+                for i, b in todo.items():
+                    futures[pool.submit(run_batch, b)] = i
+            except (BrokenProcessPool, OSError) as exc:   # it broke while starting a worker (its pipes closed)
+                lost = exc
+            pending = set(futures)
+            dead_since: float | None = None
+            try:
+                while pending:
+                    done, pending = wait(pending, timeout=_POLL, return_when=FIRST_COMPLETED)
+                    if not done:
+                        dead_since = _watch(pool, dead_since)
+                        continue
+                    for fut in done:
+                        try:
+                            results = fut.result()
+                        except BrokenProcessPool as exc:
+                            lost = exc
+                            continue
+                        del todo[futures[fut]]
+                        restarts = 0
+                        yield results
+            finally:
+                for fut in pending:
+                    fut.cancel()
+            if lost is not None:
+                self._discard(pool)
+                restarts += 1
+                if restarts > _RESTARTS:
+                    raise WorkerLostError(_lost_message([batches[i] for i in todo], restarts)) from lost
+                warnings.warn(f"sharedenv: a worker of the local pool died; {len(todo)} batch(es) run again on a "
+                              f"new pool (restart {restarts} of at most {_RESTARTS} in a row)", RuntimeWarning,
+                              stacklevel=2)
+
+    def _discard(self, pool: ProcessPoolExecutor) -> None:
+        """Drop ``pool`` (broken) so that the next call creates a new one, and end its processes; a no-op if
+        another caller (a concurrent sweep row) did so already.
+
+        The executor terminates its workers when it finds one dead, but a worker it started in the meantime (a
+        submit that raced the breakage, e.g. a worker dying at start-up) is missed, and its shutdown would then
+        wait for that process forever: every worker still alive is killed first."""
+        with self._lock:
+            if self._pool is not pool:
+                return
+            self._pool, self._ready, self._started = None, None, None
+        for proc in _processes(pool):
+            if proc.is_alive():
+                proc.kill()
+        pool.shutdown(wait=True, cancel_futures=True)
 
     def close(self) -> None:
         """Stop the worker processes (queued batches are cancelled)."""
@@ -273,6 +329,56 @@ class LocalPool:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+_RESTARTS = 2
+"""Restarts of a broken local pool in a row (no batch finishing in between) before :class:`WorkerLostError`."""
+
+_POLL = 1.0
+"""How often a waiting :meth:`LocalPool.__call__` looks for a dead worker the executor missed [s]."""
+
+_STALL = 5.0
+"""How long a dead worker may go unnoticed by the executor before the pool is broken up by force [s]."""
+
+
+def _processes(pool: ProcessPoolExecutor) -> list[Any]:
+    """The executor's worker processes (its private table: none once it is shut down)."""
+    return list((getattr(pool, "_processes", None) or {}).values())
+
+
+def _watch(pool: ProcessPoolExecutor, dead_since: float | None) -> float | None:
+    """Break ``pool`` up by force when a worker has been dead for :data:`_STALL` s without the executor noticing;
+    the new ``dead_since``.
+
+    The executor notices a dead worker at once, except one killed while it was sending its result: the
+    executor's thread then waits for the rest of that message, and every other worker for the pipe's lock the
+    dead one held, forever. Killing the workers and closing this process's copy of the pipe's write end ends
+    that read (end of file): the executor then marks the pool broken as for any other death."""
+    if not any(p.exitcode is not None for p in _processes(pool)):
+        return None
+    now = time.monotonic()
+    if dead_since is None:
+        return now
+    if now - dead_since >= _STALL:
+        for proc in _processes(pool):
+            if proc.is_alive():
+                proc.kill()
+        writer = getattr(getattr(pool, "_result_queue", None), "_writer", None)
+        if writer is not None:
+            writer.close()
+    return dead_since
+
+
+class WorkerLostError(RuntimeError):
+    """The local pool's workers kept dying while running a study's batches (:meth:`LocalPool.__call__`)."""
+
+
+def _lost_message(batches: Sequence[Batch], restarts: int) -> str:
+    jobs = [j for b in batches for j in b.jobs]
+    named = ", ".join(j.stem for j in jobs[:4])
+    more = f" and {len(jobs) - 4} more" if len(jobs) > 4 else ""
+    return (f"a worker of the local pool died {restarts} times in a row (killed, out of memory or a crash) while "
+            f"running {len(jobs)} episode(s): {named}{more}; the finished episodes are stored, a rerun resumes")
 
 
 def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:

@@ -514,6 +514,23 @@ def test_cli_bad_arguments_in_a_subprocess(tmp_path: Path) -> None:
         assert "Traceback" not in p.stderr
 
 
+def test_cli_study_whose_workers_keep_dying_exits_1_with_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                                                  ) -> None:
+    """The local pool gives up after its restarts (sharedenv.study.run.WorkerLostError): one error line naming the
+    folder of the stored episodes, exit code 1, no traceback."""
+    import sharedenv.cli.study as study_cli
+    from sharedenv.study.run import WorkerLostError
+
+    def dying(*args: Any, **kwargs: Any) -> None:
+        raise WorkerLostError("a worker of the local pool died 3 times in a row")
+
+    monkeypatch.setattr(study_cli, "run_study", dying)
+    rc, err = _run_cli(["study", "evasive", "--drivers", "1", "--events", "1", "--out", str(tmp_path / "s")])
+    assert rc == 1
+    assert f"error: a worker of the local pool died 3 times in a row (in {tmp_path / 's'}/episodes)" in err
+    assert "Traceback" not in err
+
+
 
 # ------------------------------------------------------------------------------------------------ user arbitration
 
@@ -589,3 +606,4 @@ def test_bad_reset_options(options: dict[str, Any], exc: type[Exception], named:
         for _ in range(5):
             env.step(np.array([0.1], dtype=np.float32))
     assert e.episode_log.digest() == fresh.episode_log.digest()
+

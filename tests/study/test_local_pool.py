@@ -6,12 +6,17 @@ from __future__ import annotations
 import multiprocessing
 import os
 import queue
+import signal
+import threading
+import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
+from sharedenv.study import run as run_module
 from sharedenv.study.jobs import StudyConfig, make_jobs
-from sharedenv.study.run import LocalPool, _pool_context, _TraceChoice
+from sharedenv.study.run import LocalPool, WorkerLostError, _pool_context, _TraceChoice, run_study
 
 
 def test_start_brings_up_every_worker_once_and_ready_names_them():
@@ -75,6 +80,150 @@ def _pool_state(pool: LocalPool) -> str:
         except ChildProcessError:
             alive = False
     return f"workers (pid, alive, exit code) {procs}; fork server pid {server}, alive {alive}"
+
+
+def _small_study(out: Path, workers: int) -> StudyConfig:
+    """32 evasive episodes of 6 s: 16 batches of 2 on a 2-worker pool."""
+    return StudyConfig(use_case="evasive", n_drivers=4, n_events=4, workers=workers, out=str(out),
+                       overrides={"duration": 6.0})
+
+
+def _kill_workers(pool: LocalPool, stop: threading.Event, when: Path | None = None, once: bool = True) -> None:
+    """SIGKILL the pool's current worker processes: once the first episode file exists under ``when`` (then
+    one worker, once), or every worker as soon as it exists (``once=False``) until ``stop`` is set."""
+    while not stop.is_set():
+        executor = pool._pool
+        procs = [] if executor is None or executor._processes is None else list(executor._processes.values())
+        ready = when is None or any(when.rglob("*.json"))
+        if procs and ready:
+            for p in procs[:1] if once else procs:
+                if p.pid is not None:
+                    try:
+                        os.kill(p.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+            if once:
+                return
+        time.sleep(0.002)
+
+
+@pytest.mark.slow
+def test_a_killed_worker_costs_a_restart_not_the_study(tmp_path):
+    """A worker killed mid-study breaks the executor: the batches not yet done run again on a new pool (with a
+    warning), and kpis.json is byte for byte the one-worker study's."""
+    reference = run_study(_small_study(tmp_path / "one", 1), progress=False)
+    out = tmp_path / "two"
+    stop = threading.Event()
+    with LocalPool() as pool:
+        pool.start(2)
+        pool.ready(timeout=120.0)
+        killer = threading.Thread(target=_kill_workers, args=(pool, stop, out / "episodes"), daemon=True)
+        killer.start()
+        with pytest.warns(RuntimeWarning, match="a worker of the local pool died"):
+            result = run_study(_small_study(out, 2), progress=False, backend=pool)
+        stop.set()
+        killer.join()
+    assert result.episodes_run == 32
+    assert result.paths["kpis"].read_bytes() == reference.paths["kpis"].read_bytes()
+
+
+@pytest.mark.slow
+def test_a_worker_killed_while_sending_its_result_does_not_hang_the_study(tmp_path, monkeypatch):
+    """The executor's own detection misses a worker that dies in the middle of sending a result: its thread waits
+    for the rest of the message, the other worker for the pipe's lock. Simulated exactly: this test takes the
+    result pipe's lock, writes the header of a 1 MB message and kills a worker. The pool's watchdog breaks it up
+    after ``_STALL`` s, and the study completes with the one-worker study's bytes."""
+    import struct
+
+    monkeypatch.setattr(run_module, "_POLL", 0.1)
+    monkeypatch.setattr(run_module, "_STALL", 0.5)
+    reference = run_study(_small_study(tmp_path / "one", 1), progress=False)
+    out = tmp_path / "two"
+
+    def half_sent() -> None:
+        while not any((out / "episodes").rglob("*.json")):
+            time.sleep(0.002)
+        executor = pool._pool
+        assert executor is not None
+        results = executor._result_queue
+        results._wlock.acquire()                     # held for good, as by a worker that died writing
+        results._writer._send(struct.pack("!i", 1 << 20))
+        os.kill(next(iter(executor._processes.values())).pid, signal.SIGKILL)
+
+    with LocalPool() as pool:
+        pool.start(2)
+        pool.ready(timeout=120.0)
+        saboteur = threading.Thread(target=half_sent, daemon=True)
+        saboteur.start()
+        with pytest.warns(RuntimeWarning, match="a worker of the local pool died"):
+            result = run_study(_small_study(out, 2), progress=False, backend=pool)
+        saboteur.join()
+    assert result.episodes_run == 32
+    assert result.paths["kpis"].read_bytes() == reference.paths["kpis"].read_bytes()
+
+
+def test_workers_that_keep_dying_end_the_study_with_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(run_module, "_RESTARTS", 1)
+    stop = threading.Event()
+    with LocalPool() as pool:
+        killer = threading.Thread(target=_kill_workers, args=(pool, stop, None, False), daemon=True)
+        killer.start()
+        with pytest.warns(RuntimeWarning, match="restart 1 of at most 1"), \
+                pytest.raises(WorkerLostError, match=r"died 2 times in a row .* 32 episode\(s\): baseline/"):
+            run_study(_small_study(tmp_path, 2), progress=False, backend=pool)
+        stop.set()
+        killer.join()
+    assert (tmp_path / "study.json").exists() and not (tmp_path / "kpis.json").exists()
+
+
+_SWEEP = """
+[sweep]
+use_case = "evasive"
+seed = 5
+events = 2
+bootstrap = 200
+
+[overrides]
+duration = 6.0
+
+[[variant]]
+arbitration = "baseline"
+
+[[variant]]
+name = "fixed"
+arbitration = "fixed"
+lambda = [2, 6]
+
+[[population]]
+name = "three"
+n_drivers = 3
+"""
+
+
+@pytest.mark.slow
+def test_a_killed_worker_in_a_sweep_restarts_the_pool_once_for_its_concurrent_rows(tmp_path):
+    """A sweep's rows share the pool and run concurrently: each row finds the executor broken, one of them
+    replaces it, all rows go on on the new pool, and every result file is the in-process sweep's."""
+    from sharedenv.study.sweep import load_sweep, run_sweep
+
+    path = tmp_path / "s.toml"
+    path.write_text(_SWEEP, encoding="utf-8")
+    run_sweep(load_sweep(path), tmp_path / "one", workers=1, progress=False)
+    out = tmp_path / "two"
+    stop = threading.Event()
+    with LocalPool() as pool:
+        pool.start(2)
+        pool.ready(timeout=120.0)
+        killer = threading.Thread(target=_kill_workers, args=(pool, stop, out), daemon=True)
+        killer.start()
+        with pytest.warns(RuntimeWarning, match="a worker of the local pool died"):
+            run_sweep(load_sweep(path), out, workers=2, backend=pool, progress=False)
+        stop.set()
+        killer.join()
+    assert (out / "sweep.json").read_bytes() == (tmp_path / "one" / "sweep.json").read_bytes()
+    for row in ("baseline", "fixed_2", "fixed_6"):
+        kpis = Path("studies") / row / "kpis.json"
+        assert (out / kpis).read_bytes() == (tmp_path / "one" / kpis).read_bytes()
 
 
 @pytest.mark.skipif("forkserver" not in multiprocessing.get_all_start_methods(), reason="no fork server here")
