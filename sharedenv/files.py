@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import secrets
 import sys
 import tempfile
 import time
@@ -53,10 +54,11 @@ def write_atomic(path: str | Path, data: str | bytes | Callable[[BinaryIO], None
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    tmp = Path(name)
+    # The temporary file's name is chosen before it exists, so that a Ctrl-C at any point after (even inside the
+    # call that creates it) finds and removes it; O_EXCL: never an existing file (it would be someone else's).
+    tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp"
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o600), "wb") as fh:
             if isinstance(data, str):
                 fh.write(data.encode("utf-8"))
             elif isinstance(data, bytes):
@@ -67,6 +69,8 @@ def write_atomic(path: str | Path, data: str | bytes | Callable[[BinaryIO], None
             os.fchmod(fh.fileno(), mode)
             os.fsync(fh.fileno())
         tmp.replace(path)
+    except FileExistsError:
+        raise
     except BaseException:       # e.g. Ctrl-C mid-write: leave no partial file behind
         tmp.unlink(missing_ok=True)
         raise

@@ -68,15 +68,10 @@ def _run_study(out: Path, workers: int) -> subprocess.CompletedProcess[str]:
                            "--out", str(out)], capture_output=True, text=True, cwd=REPO, timeout=600)
 
 
-def _check_every_file_loads(out: Path, tolerate_json_tmp: bool = False) -> int:
-    """Every file in ``out`` is complete and valid; return the number of finished episode records.
-
-    ``tolerate_json_tmp``: a ``*.json.tmp`` left by a Ctrl-C during study.py's ``_write_atomic`` (known gap,
-    reported: it does not unlink its temp file on an exception) is accepted right after an interrupt; the
-    rerun rewrites and renames it, so none may remain after a completed run.
-    """
-    leftovers = [p for p in out.rglob("*") if p.name.endswith(".tmp")
-                 and not (tolerate_json_tmp and p.name.endswith(".json.tmp"))]
+def _check_every_file_loads(out: Path) -> int:
+    """Every file in ``out`` is complete and valid, and no temporary file is left (not even right after a
+    Ctrl-C: sharedenv.files.write_atomic removes its own); return the number of finished episode records."""
+    leftovers = [p for p in out.rglob("*") if p.name.endswith(".tmp")]
     assert not leftovers, f"partial files left behind: {leftovers}"
     records = 0
     for path in out.rglob("*"):
@@ -131,7 +126,7 @@ def test_study_interrupted_by_sigint_leaves_valid_files_and_resumes(tmp_path: Pa
     assert "interrupted" in err, err
     if workers == 1:      # (spawned workers print their own KeyboardInterrupt tracebacks: reported)
         assert "Traceback" not in err, err
-    done = _check_every_file_loads(out, tolerate_json_tmp=True)
+    done = _check_every_file_loads(out)
     assert after <= done < EPISODES
     assert not (out / "kpis.json").exists()
 

@@ -250,6 +250,46 @@ def test_the_atomic_writer_sets_the_mode_and_leaves_no_temporary_file(tmp_path: 
     assert sorted(f.name for f in p.parent.iterdir()) == ["x.json"]
 
 
+def test_an_interrupted_atomic_write_leaves_nothing_behind_even_right_after_creating_its_file(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C (KeyboardInterrupt) while the data is written, and right after the temporary file was created
+    (before the writer knows its descriptor): no file is left; the target keeps its old content."""
+    import os
+
+    target = write_atomic(tmp_path / "x.json", "old")
+
+    def interrupted(fh: Any) -> None:
+        fh.write(b"partial")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_atomic(target, interrupted)
+    real_open = os.open
+
+    def created_then_interrupted(*args: Any, **kwargs: Any) -> int:
+        real_open(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "open", created_then_interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_atomic(target, "new")
+    monkeypatch.undo()
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["x.json"] and target.read_text() == "old"
+
+
+def test_the_atomic_writer_never_touches_a_temporary_file_it_did_not_create(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+    import secrets
+
+    monkeypatch.setattr(secrets, "token_hex", lambda n: "same")
+    foreign = tmp_path / f".x.json.{os.getpid()}.same.tmp"
+    foreign.write_text("another writer's")
+    with pytest.raises(FileExistsError):
+        write_atomic(tmp_path / "x.json", "mine")
+    assert foreign.read_text() == "another writer's" and not (tmp_path / "x.json").exists()
+
+
 def test_output_paths_are_checked_before_any_work(tmp_path: Path) -> None:
     (tmp_path / "file").write_text("x")
     for bad, named in ((tmp_path, "is a folder"), (tmp_path / "file" / "out.npz", "is a file, not a folder")):
