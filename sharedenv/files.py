@@ -57,8 +57,14 @@ def write_atomic(path: str | Path, data: str | bytes | Callable[[BinaryIO], None
     # The temporary file's name is chosen before it exists, so that a Ctrl-C at any point after (even inside the
     # call that creates it) finds and removes it; O_EXCL: never an existing file (it would be someone else's).
     tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp"
+    ours = True
     try:
-        with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o600), "wb") as fh:
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o600)
+        except FileExistsError:
+            ours = False
+            raise
+        with os.fdopen(fd, "wb") as fh:
             if isinstance(data, str):
                 fh.write(data.encode("utf-8"))
             elif isinstance(data, bytes):
@@ -69,10 +75,9 @@ def write_atomic(path: str | Path, data: str | bytes | Callable[[BinaryIO], None
             os.fchmod(fh.fileno(), mode)
             os.fsync(fh.fileno())
         tmp.replace(path)
-    except FileExistsError:
-        raise
     except BaseException:       # e.g. Ctrl-C mid-write: leave no partial file behind
-        tmp.unlink(missing_ok=True)
+        if ours:
+            tmp.unlink(missing_ok=True)
         raise
     return path
 

@@ -374,6 +374,7 @@ class WorkerLostError(RuntimeError):
 
 
 def _lost_message(batches: Sequence[Batch], restarts: int) -> str:
+    """The :class:`WorkerLostError` text: how often the pool broke and the episodes (stems) left to run."""
     jobs = [j for b in batches for j in b.jobs]
     named = ", ".join(j.stem for j in jobs[:4])
     more = f" and {len(jobs) - 4} more" if len(jobs) > 4 else ""

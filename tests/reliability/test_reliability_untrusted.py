@@ -264,6 +264,12 @@ def test_an_interrupted_atomic_write_leaves_nothing_behind_even_right_after_crea
 
     with pytest.raises(KeyboardInterrupt):
         write_atomic(target, interrupted)
+
+    def failing(fh: Any) -> None:          # the writer's own FileExistsError: still our temporary file to remove
+        raise FileExistsError("raised by the data callable")
+
+    with pytest.raises(FileExistsError):
+        write_atomic(target, failing)
     real_open = os.open
 
     def created_then_interrupted(*args: Any, **kwargs: Any) -> int:
