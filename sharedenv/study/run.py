@@ -307,20 +307,21 @@ class LocalPool:
 
         The executor terminates its workers when it finds one dead, but a worker it started in the meantime (a
         submit that raced the breakage, e.g. a worker dying at start-up) is missed, and its shutdown would then
-        wait for that process forever: every worker still alive is killed first."""
+        wait for that process forever: the pool is broken up first (:func:`_break_up`)."""
         with self._lock:
             if self._pool is not pool:
                 return
             self._pool, self._ready, self._started = None, None, None
-        for proc in _processes(pool):
-            if proc.is_alive():
-                proc.kill()
+        _break_up(pool)
         pool.shutdown(wait=True, cancel_futures=True)
 
     def close(self) -> None:
-        """Stop the worker processes (queued batches are cancelled)."""
+        """Stop the worker processes (queued batches are cancelled). A pool with a dead worker is broken up
+        first (:func:`_break_up`): its executor may be waiting for that worker forever."""
         with self._lock:
             if self._pool is not None:
+                if any(p.exitcode is not None for p in _processes(self._pool)):
+                    _break_up(self._pool)
                 self._pool.shutdown(wait=True, cancel_futures=True)
                 self._pool, self._ready = None, None
 
@@ -352,21 +353,27 @@ def _watch(pool: ProcessPoolExecutor, dead_since: float | None) -> float | None:
 
     The executor notices a dead worker at once, except one killed while it was sending its result: the
     executor's thread then waits for the rest of that message, and every other worker for the pipe's lock the
-    dead one held, forever. Killing the workers and closing this process's copy of the pipe's write end ends
-    that read (end of file): the executor then marks the pool broken as for any other death."""
+    dead one held, forever (:func:`_break_up` ends that wait)."""
     if not any(p.exitcode is not None for p in _processes(pool)):
         return None
     now = time.monotonic()
     if dead_since is None:
         return now
     if now - dead_since >= _STALL:
-        for proc in _processes(pool):
-            if proc.is_alive():
-                proc.kill()
-        writer = getattr(getattr(pool, "_result_queue", None), "_writer", None)
-        if writer is not None:
-            writer.close()
+        _break_up(pool)
     return dead_since
+
+
+def _break_up(pool: ProcessPoolExecutor) -> None:
+    """Kill the pool's workers and close this process's copy of its result pipe's write end: the executor's
+    thread, even one waiting for the rest of a message a dead worker began, then reads the end of the file and
+    marks the pool broken (its own shutdown would otherwise wait for it forever)."""
+    for proc in _processes(pool):
+        if proc.is_alive():
+            proc.kill()
+    writer = getattr(getattr(pool, "_result_queue", None), "_writer", None)
+    if writer is not None:
+        writer.close()
 
 
 class WorkerLostError(RuntimeError):

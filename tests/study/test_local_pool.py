@@ -127,14 +127,40 @@ def test_a_killed_worker_costs_a_restart_not_the_study(tmp_path):
     assert result.paths["kpis"].read_bytes() == reference.paths["kpis"].read_bytes()
 
 
+def _die_mid_send(pool: LocalPool) -> None:
+    """What a worker killed while sending its result leaves: the result pipe's lock taken for good, the header
+    of a 1 MB message written without its body, and the worker gone (SIGKILL)."""
+    import struct
+
+    executor = pool._pool
+    assert executor is not None
+    results = executor._result_queue
+    results._wlock.acquire()
+    results._writer._send(struct.pack("!i", 1 << 20))
+    os.kill(next(iter(executor._processes.values())).pid, signal.SIGKILL)
+
+
+def test_closing_a_pool_whose_worker_died_mid_send_returns():
+    pool = LocalPool()
+    pool.start(2)
+    pool.ready(timeout=120.0)
+    executor = pool._pool
+    _die_mid_send(pool)
+    time.sleep(0.2)                                 # the executor's thread is now waiting for the message body
+    closing = threading.Thread(target=pool.close, daemon=True)
+    closing.start()
+    closing.join(timeout=60.0)
+    if closing.is_alive():                          # the bug: end the wait here, so that this process can exit
+        run_module._break_up(executor)
+        pytest.fail("close() waited for the dead worker's message")
+
+
 @pytest.mark.slow
 def test_a_worker_killed_while_sending_its_result_does_not_hang_the_study(tmp_path, monkeypatch):
     """The executor's own detection misses a worker that dies in the middle of sending a result: its thread waits
     for the rest of the message, the other worker for the pipe's lock. Simulated exactly: this test takes the
     result pipe's lock, writes the header of a 1 MB message and kills a worker. The pool's watchdog breaks it up
     after ``_STALL`` s, and the study completes with the one-worker study's bytes."""
-    import struct
-
     monkeypatch.setattr(run_module, "_POLL", 0.1)
     monkeypatch.setattr(run_module, "_STALL", 0.5)
     reference = run_study(_small_study(tmp_path / "one", 1), progress=False)
@@ -143,12 +169,7 @@ def test_a_worker_killed_while_sending_its_result_does_not_hang_the_study(tmp_pa
     def half_sent() -> None:
         while not any((out / "episodes").rglob("*.json")):
             time.sleep(0.002)
-        executor = pool._pool
-        assert executor is not None
-        results = executor._result_queue
-        results._wlock.acquire()                     # held for good, as by a worker that died writing
-        results._writer._send(struct.pack("!i", 1 << 20))
-        os.kill(next(iter(executor._processes.values())).pid, signal.SIGKILL)
+        _die_mid_send(pool)
 
     with LocalPool() as pool:
         pool.start(2)
