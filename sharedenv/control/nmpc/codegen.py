@@ -47,8 +47,10 @@ NO_COMPILER = "the QP code is not cached and gcc is not available"
 
 _CFLAGS = ["-O3", "-ffp-contract=off", "-fPIC", "-shared"]
 """gcc's flags. ``-ffp-contract=off``: a·b + c stays a product and a sum (IEEE rounding of each), never a fused
-multiply-add, on every platform (gcc contracts by default where the target has FMA, e.g. aarch64), so the kernel
-computes the same bits as on x86-64, where the baseline target has no FMA."""
+multiply-add, on every platform (gcc contracts by default where the target has FMA, e.g. aarch64: built for it
+without the flag the kernel has hundreds of fused instructions, with it none; tests/control/test_kernel_platforms.py
+where a cross compiler is installed). The kernel's other floating-point calls are ``sqrt`` (exact) and ``sincos``
+(the C library's: README, Determinism)."""
 _SELFTEST_RTOL = 1e-9
 """Largest relative difference of the kernel's self-test answer from the CasADi QP build accepted at build."""
 
