@@ -1,5 +1,6 @@
-"""The local backend's pool (start-up in the background, workers forked from a fork server) and the trace episode
-chosen while a study's episodes come in."""
+"""The local backend's pool (start-up in the background, workers forked from a fork server, a restart when a worker
+dies: killed mid-study, mid-sweep, at start-up or while sending its result) and the trace episode chosen while a
+study's episodes come in."""
 
 from __future__ import annotations
 
