@@ -514,20 +514,32 @@ def test_cli_bad_arguments_in_a_subprocess(tmp_path: Path) -> None:
         assert "Traceback" not in p.stderr
 
 
-def test_cli_study_whose_workers_keep_dying_exits_1_with_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-                                                                  ) -> None:
+@pytest.mark.parametrize("command", ["study", "sweep"])
+def test_cli_whose_workers_keep_dying_exits_1_with_one_line(command: str, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """The local pool gives up after its restarts (sharedenv.study.run.WorkerLostError): one error line naming the
     folder of the stored episodes, exit code 1, no traceback."""
-    import sharedenv.cli.study as study_cli
+    import importlib
+
     from sharedenv.study.run import WorkerLostError
 
     def dying(*args: Any, **kwargs: Any) -> None:
         raise WorkerLostError("a worker of the local pool died 3 times in a row")
 
-    monkeypatch.setattr(study_cli, "run_study", dying)
-    rc, err = _run_cli(["study", "evasive", "--drivers", "1", "--events", "1", "--out", str(tmp_path / "s")])
-    assert rc == 1
-    assert f"error: a worker of the local pool died 3 times in a row (in {tmp_path / 's'}/episodes)" in err
+    module = importlib.import_module(f"sharedenv.cli.{command}")
+    monkeypatch.setattr(module, f"run_{command}", dying)
+    out = tmp_path / "s"
+    if command == "study":
+        argv, folder = ["study", "evasive", "--drivers", "1", "--events", "1", "--out", str(out)], out / "episodes"
+    else:
+        sweep = tmp_path / "s.toml"
+        sweep.write_text('[sweep]\nuse_case = "evasive"\nevents = 1\n\n[[variant]]\narbitration = "baseline"\n\n'
+                         '[[population]]\nname = "one"\nn_drivers = 1\n', encoding="utf-8")
+        argv, folder = ["sweep", str(sweep), "--out", str(out)], out / "studies"
+    rc, err = _run_cli(argv)
+    assert rc == 1, err
+    assert f"error: a worker of the local pool died 3 times in a row ({'in' if command == 'study' else 'under'} " \
+           f"{folder})" in err
     assert "Traceback" not in err
 
 
