@@ -293,27 +293,29 @@ class LocalPool:
                 for fut in pending:
                     fut.cancel()
             if lost is not None:
-                self._discard(pool)
+                replaced = self._discard(pool)
                 restarts += 1
                 if restarts > _RESTARTS:
                     raise WorkerLostError(_lost_message([batches[i] for i in todo], restarts)) from lost
-                warnings.warn(f"sharedenv: a worker of the local pool died; {len(todo)} batch(es) run again on a "
-                              f"new pool (restart {restarts} of at most {_RESTARTS} in a row)", RuntimeWarning,
-                              stacklevel=2)
+                if replaced:            # one warning per broken pool, however many sweep rows shared it
+                    warnings.warn(f"sharedenv: a worker of the local pool died; {len(todo)} batch(es) run again on "
+                                  f"a new pool (restart {restarts} of at most {_RESTARTS} in a row)", RuntimeWarning,
+                                  stacklevel=2)
 
-    def _discard(self, pool: ProcessPoolExecutor) -> None:
-        """Drop ``pool`` (broken) so that the next call creates a new one, and end its processes; a no-op if
-        another caller (a concurrent sweep row) did so already.
+    def _discard(self, pool: ProcessPoolExecutor) -> bool:
+        """Drop ``pool`` (broken) so that the next call creates a new one, and end its processes; False (and
+        nothing done) if another caller, a concurrent sweep row, did so already.
 
         The executor terminates its workers when it finds one dead, but a worker it started in the meantime (a
         submit that raced the breakage, e.g. a worker dying at start-up) is missed, and its shutdown would then
         wait for that process forever: the pool is broken up first (:func:`_break_up`)."""
         with self._lock:
             if self._pool is not pool:
-                return
+                return False
             self._pool, self._ready, self._started = None, None, None
         _break_up(pool)
         pool.shutdown(wait=True, cancel_futures=True)
+        return True
 
     def close(self) -> None:
         """Stop the worker processes (queued batches are cancelled). A pool with a dead worker is broken up

@@ -225,7 +225,8 @@ n_drivers = 3
 @pytest.mark.slow
 def test_a_killed_worker_in_a_sweep_restarts_the_pool_once_for_its_concurrent_rows(tmp_path):
     """A sweep's rows share the pool and run concurrently: each row finds the executor broken, one of them
-    replaces it, all rows go on on the new pool, and every result file is the in-process sweep's."""
+    replaces it (and warns, once), all rows go on on the new pool, and every result file is the in-process
+    sweep's."""
     from sharedenv.study.sweep import load_sweep, run_sweep
 
     path = tmp_path / "s.toml"
@@ -238,10 +239,11 @@ def test_a_killed_worker_in_a_sweep_restarts_the_pool_once_for_its_concurrent_ro
         pool.ready(timeout=120.0)
         killer = threading.Thread(target=_kill_workers, args=(pool, stop, out), daemon=True)
         killer.start()
-        with pytest.warns(RuntimeWarning, match="a worker of the local pool died"):
+        with pytest.warns(RuntimeWarning, match="a worker of the local pool died") as warned:
             run_sweep(load_sweep(path), out, workers=2, backend=pool, progress=False)
         stop.set()
         killer.join()
+    assert len([w for w in warned if "local pool died" in str(w.message)]) == 1   # one death, one warning
     assert (out / "sweep.json").read_bytes() == (tmp_path / "one" / "sweep.json").read_bytes()
     for row in ("baseline", "fixed_2", "fixed_6"):
         kpis = Path("studies") / row / "kpis.json"
