@@ -322,10 +322,10 @@ class LocalPool:
         first (:func:`_break_up`): its executor may be waiting for that worker forever."""
         with self._lock:
             if self._pool is not None:
-                if any(p.exitcode is not None for p in _processes(self._pool)):
+                if _has_dead_worker(self._pool):
                     _break_up(self._pool)
                 self._pool.shutdown(wait=True, cancel_futures=True)
-                self._pool, self._ready = None, None
+                self._pool, self._ready, self._started = None, None, None
 
     def __enter__(self) -> LocalPool:
         return self
@@ -349,6 +349,11 @@ def _processes(pool: ProcessPoolExecutor) -> list[Any]:
     return list((getattr(pool, "_processes", None) or {}).values())
 
 
+def _has_dead_worker(pool: ProcessPoolExecutor) -> bool:
+    """True if one of the pool's worker processes has exited."""
+    return any(p.exitcode is not None for p in _processes(pool))
+
+
 def _watch(pool: ProcessPoolExecutor, dead_since: float | None) -> float | None:
     """Break ``pool`` up by force when a worker has been dead for :data:`_STALL` s without the executor noticing;
     the new ``dead_since``.
@@ -356,7 +361,7 @@ def _watch(pool: ProcessPoolExecutor, dead_since: float | None) -> float | None:
     The executor notices a dead worker at once, except one killed while it was sending its result: the
     executor's thread then waits for the rest of that message, and every other worker for the pipe's lock the
     dead one held, forever (:func:`_break_up` ends that wait)."""
-    if not any(p.exitcode is not None for p in _processes(pool)):
+    if not _has_dead_worker(pool):
         return None
     now = time.monotonic()
     if dead_since is None:

@@ -94,7 +94,7 @@ def _kill_workers(pool: LocalPool, stop: threading.Event, when: Path | None = No
     one worker, once), or every worker as soon as it exists (``once=False``) until ``stop`` is set."""
     while not stop.is_set():
         executor = pool._pool
-        procs = [] if executor is None or executor._processes is None else list(executor._processes.values())
+        procs = [] if executor is None else run_module._processes(executor)
         ready = when is None or any(when.rglob("*.json"))
         if procs and ready:
             for p in procs[:1] if once else procs:
@@ -138,7 +138,7 @@ def _die_mid_send(pool: LocalPool) -> None:
     results = executor._result_queue
     results._wlock.acquire()
     results._writer._send(struct.pack("!i", 1 << 20))
-    os.kill(next(iter(executor._processes.values())).pid, signal.SIGKILL)
+    os.kill(run_module._processes(executor)[0].pid, signal.SIGKILL)
 
 
 def test_closing_a_pool_whose_worker_died_mid_send_returns():
