@@ -234,6 +234,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._uses_predictions = bool(getattr(self.arbitration, "uses_predictions", True))
         self._user_arbitration = not isinstance(self.arbitration_spec, str)   # its decisions are validated
         self._uses_ego_prediction = bool(getattr(self.arbitration, "uses_ego_prediction", False))
+        self._constant_decision = bool(getattr(self.arbitration, "constant_decision", False))
+        self._decision: ArbitrationDecision | None = None    # the episode's decision of a constant_decision
         self.arbitration_name = (self.arbitration_spec if isinstance(self.arbitration_spec, str)
                                  else type(self.arbitration_spec).__name__)
         self.nmpc = SharedSteeringNMPC(self.nmpc_config, self.plant_config.vehicle, self.plant_config.steering,
@@ -242,14 +244,11 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = SeededBox(-1.0, 1.0, shape=(2 if self._pedal_mode else 1,), dtype=np.float32)
         low, high = ob.observation_bounds()
         self.observation_space = SeededBox(low, high, dtype=np.float32)
-        # with k vehicles seen (k = 0..N_VEHICLE_SLOTS): the bounds of the first N_EGO + k·SLOT_SIZE entries and the
-        # empty slots after them, clamped once
-        lows, highs = low.tolist(), high.tolist()
-        self._obs_parts: list[tuple[list[float], list[float], list[float]]] = []
-        for k in range(ob.N_VEHICLE_SLOTS + 1):
-            n_used = ob.N_EGO + k * ob.SLOT_SIZE
-            empty = _clamped([0.0] * (ob.OBS_SIZE - n_used), lows[n_used:], highs[n_used:])
-            self._obs_parts.append((lows[:n_used], highs[:n_used], empty))
+        # the ego part is clamped here, the vehicle slots by the world (World.perception)
+        self._ego_bounds = (low[:ob.N_EGO].tolist(), high[:ob.N_EGO].tolist())
+        self._slot_bounds = (low[ob.N_EGO:].astype(np.float64).reshape(ob.N_VEHICLE_SLOTS, ob.SLOT_SIZE),
+                             high[ob.N_EGO:].astype(np.float64).reshape(ob.N_VEHICLE_SLOTS, ob.SLOT_SIZE))
+        self._obs_buffer = np.zeros(ob.OBS_SIZE)
         self._dt = self.plant_config.rates.control_dt
         n = self._horizon = self.nmpc_config.N
         self._authority_max = self.nmpc_config.authority_max
@@ -291,7 +290,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         veh = self.plant_config.vehicle
         self.episode_spec = spec = sample_episode(cfg, self.np_random, ego_length=veh.length)
         if self.world is None:
-            self.world = World(cfg, spec, ego_length=veh.length, ego_width=veh.width)
+            self.world = World(cfg, spec, ego_length=veh.length, ego_width=veh.width,
+                               perception_bounds=self._slot_bounds)
         else:
             self.world.reset(spec)
         road = self.world.road
@@ -330,6 +330,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._effort_scale = self.plant_config.arm.torque_max
         self._started = True
         st = self.plant.state.tolist()
+        if self._constant_decision:
+            self._decision = self._checked(self.arbitration.decide(self._context(0.0, 0.0, st[IVX])))
         info = self._info(self._mode, -1, 0.0, False, st)
         if self.render_mode == "human":
             self.render()
@@ -375,9 +377,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         e_y_rate = _e_y_rate(vx, vy, e_psi)
 
         # tactical level
-        decision = self.arbitration.decide(self._context(e_y, e_y_rate, vx))
-        if self._user_arbitration:
-            decision = checked_decision(decision, self._horizon)
+        decision = self._decision
+        if decision is None:
+            decision = self._checked(self.arbitration.decide(self._context(e_y, e_y_rate, vx)))
         lam = decision.authority            # a float ≥ 0 (ArbitrationDecision converts and checks it)
         if self._authority_max < lam:       # min(λ, λ_max): a user λ above the max is clipped
             lam = self._authority_max
@@ -496,6 +498,10 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
                 pred[:, 1] = e_y + e_y_rate * self._stage_times
         return ArbitrationContext.of_floats(self._t, e_y, e_y_rate, dtc_onc, rel, self._torque_driver, pred, others, n)
 
+    def _checked(self, decision: ArbitrationDecision) -> ArbitrationDecision:
+        """A user arbitration's decision validated (sharedenv.control.arbitration.base.checked_decision)."""
+        return checked_decision(decision, self._horizon) if self._user_arbitration else decision
+
     def _corridor_lower(self, ey_lower: np.ndarray, vx: float) -> np.ndarray:
         """Raise the NMPC's lower e_y bound at the stages where the ego, already clear of the truck's lane, is
         predicted alongside it: the lane-centre reference must never steer the car into a vehicle it is passing.
@@ -530,16 +536,12 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             near, far = road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW)
         else:
             near = far = one
-        obs = [self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor, near, far,
-               self._visibility]
-        seen = world.perceived()[:ob.N_VEHICLE_SLOTS]
-        for vehicle in seen:
-            obs.append(1.0)
-            obs.extend(vehicle)
-        lows, highs, empty = self._obs_parts[len(seen)]
-        obs = _clamped(obs, lows, highs)
-        obs.extend(empty)
-        return np.array(obs, dtype=np.float32)
+        lows, highs = self._ego_bounds
+        buffer = self._obs_buffer
+        buffer[:ob.N_EGO] = _clamped([self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA],
+                                      self._torque_motor, near, far, self._visibility], lows, highs)
+        buffer[ob.N_EGO:] = world.perception.reshape(-1)    # the perceived vehicles, clamped by the world
+        return buffer.astype(np.float32)
 
     def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:
         world = self.world

@@ -237,6 +237,16 @@ class TwoWayRoad:
         """
         return self.off_road_extent(l, self.lateral_extent(heading_err, length, width))
 
+    @property
+    def paved_band(self) -> tuple[float, float]:
+        """Lateral extent of the paved lanes (right edge, left edge) [m]: :meth:`off_road_extent`."""
+        return self._paved
+
+    @property
+    def edge_band(self) -> tuple[float, float]:
+        """Lateral extent of the road incl. shoulders (right edge, left edge) [m]: :meth:`road_departure_extent`."""
+        return self._edges
+
     def off_road_extent(self, l: float, ext: float) -> bool:
         """:meth:`off_road` for a body of half extent ``ext`` across the lane [m] (:meth:`lateral_extent`)."""
         lo, hi = self._paved

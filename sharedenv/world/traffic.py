@@ -13,11 +13,13 @@ slower here) and its IDM's pitfall is avoided: the truck follows only same-direc
 lane, so a motorcycle invading from the oncoming lane never brakes it.
 """
 
-# ruff: noqa: E741  (``l`` is the lateral road coordinate throughout)
+# ruff: noqa: E741, E743  (``l`` is the lateral road coordinate throughout)
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 __all__ = [
     "RoadUser", "Truck", "OncomingCar", "Motorcycle", "IdmParams",
@@ -26,20 +28,61 @@ __all__ = [
 
 
 class RoadUser:
-    """A rectangle in road coordinates moving at constant speed along its lane (base class)."""
+    """A rectangle in road coordinates moving at constant speed along its lane (base class).
 
-    __slots__ = ("kind", "s", "l", "speed", "vl", "length", "width", "direction")
+    Its moving state (``s``, ``l``, ``speed``, ``vl``) is one row of a float64 matrix: its own until a
+    :class:`sharedenv.world.world.World` adopts it into the world's matrix, which the world's compiled step
+    (:mod:`sharedenv.world.kernel`) advances in place. Reading or setting the attributes works the same either way.
+    """
+
+    __slots__ = ("kind", "length", "width", "direction", "_x", "_row")
 
     def __init__(self, kind: str, s: float, l: float, speed: float, length: float, width: float,
-                 direction: int = 1, vl: float = 0.0) -> None:
+                 direction: int = 1, vl: float = 0.0, *, state: tuple[np.ndarray, int] | None = None) -> None:
         self.kind = kind
-        self.s = float(s)
-        self.l = float(l)
-        self.speed = float(speed)
-        self.vl = float(vl)
+        if state is None:
+            self._x, self._row = np.array(((float(s), float(l), float(speed), float(vl)),)), 0
+        else:   # a world's matrix whose row already holds (s, l, speed, vl)
+            self._x, self._row = state
         self.length = float(length)
         self.width = float(width)
         self.direction = 1 if direction >= 0 else -1
+
+    @property
+    def s(self) -> float:
+        """Arc length of the centre along the road [m]."""
+        return self._x.item(self._row, 0)
+
+    @s.setter
+    def s(self, value: float) -> None:
+        self._x[self._row, 0] = value
+
+    @property
+    def l(self) -> float:
+        """Lateral offset of the centre from the right-lane centre, + left [m]."""
+        return self._x.item(self._row, 1)
+
+    @l.setter
+    def l(self, value: float) -> None:
+        self._x[self._row, 1] = value
+
+    @property
+    def speed(self) -> float:
+        """Speed along its own direction, ≥ 0 [m/s]."""
+        return self._x.item(self._row, 2)
+
+    @speed.setter
+    def speed(self, value: float) -> None:
+        self._x[self._row, 2] = value
+
+    @property
+    def vl(self) -> float:
+        """Lateral speed, + left [m/s]."""
+        return self._x.item(self._row, 3)
+
+    @vl.setter
+    def vl(self, value: float) -> None:
+        self._x[self._row, 3] = value
 
     @property
     def v_s(self) -> float:
@@ -66,8 +109,8 @@ class OncomingCar(RoadUser):
     __slots__ = ()
 
     def __init__(self, s: float, speed: float, l: float = 3.5, length: float = 4.5,
-                 width: float = 1.8) -> None:
-        super().__init__("car", s, l, speed, length, width, direction=-1)
+                 width: float = 1.8, *, state: tuple[np.ndarray, int] | None = None) -> None:
+        super().__init__("car", s, l, speed, length, width, direction=-1, state=state)
 
 
 class IdmParams:
@@ -101,8 +144,9 @@ class Truck(RoadUser):
     __slots__ = ("idm", "half_lane")
 
     def __init__(self, s: float, speed: float, l: float = 0.0, length: float = 16.5, width: float = 2.55,
-                 idm: IdmParams | None = None, lane_width: float = 3.5) -> None:
-        super().__init__("truck", s, l, speed, length, width, direction=1)
+                 idm: IdmParams | None = None, lane_width: float = 3.5, *,
+                 state: tuple[np.ndarray, int] | None = None) -> None:
+        super().__init__("truck", s, l, speed, length, width, direction=1, state=state)
         self.idm = idm
         self.half_lane = 0.5 * lane_width
 
@@ -152,8 +196,9 @@ class Motorcycle(RoadUser):
     __slots__ = ("l_base", "l_invade", "t_start", "ramp_in", "hold", "ramp_out")
 
     def __init__(self, s: float, speed: float, l_base: float, l_invade: float, t_start: float, ramp_in: float,
-                 hold: float, ramp_out: float, length: float = 2.2, width: float = 0.8) -> None:
-        super().__init__("motorcycle", s, l_base, speed, length, width, direction=-1)
+                 hold: float, ramp_out: float, length: float = 2.2, width: float = 0.8, *,
+                 state: tuple[np.ndarray, int] | None = None) -> None:
+        super().__init__("motorcycle", s, l_base, speed, length, width, direction=-1, state=state)
         self.l_base = float(l_base)
         self.l_invade = float(l_invade)
         self.t_start = float(t_start)

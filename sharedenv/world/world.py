@@ -4,9 +4,12 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
+from sharedenv import observation as ob
+from sharedenv.world import kernel
 from sharedenv.world.road import TwoWayRoad
 from sharedenv.world.sampling import EpisodeSpec
 from sharedenv.world.scenario import ScenarioConfig
@@ -20,6 +23,25 @@ _INF = math.inf
 
 def _abs_ds(row: tuple[float, ...]) -> float:
     return abs(row[0])
+
+
+def _parameters(u: RoadUser) -> list[float]:
+    """The row of :data:`sharedenv.world.kernel.P_COLUMNS` of road user ``u`` (its motion model by its class)."""
+    row = [0.0] * len(kernel.P_COLUMNS)
+    if isinstance(u, Truck):
+        kind = "truck"
+        row[kernel.PHALF] = u.half_lane
+        idm = u.idm
+        if idm is not None:
+            row[kernel.PIDM:kernel.PDELTA + 1] = [1.0, idm.v0, idm.time_gap, idm.s0, idm.a_max, idm.b_comf,
+                                                   idm.delta]
+    elif isinstance(u, Motorcycle):
+        kind = "motorcycle"
+        row[kernel.PLBASE:kernel.PROUT + 1] = [u.l_base, u.l_invade, u.t_start, u.ramp_in, u.hold, u.ramp_out]
+    else:                   # constant speed; the queries treat kind "car" as oncoming traffic
+        kind = "car" if u.kind == "car" else "other"
+    row[kernel.PKIND:kernel.PDIR + 1] = [kernel.KIND_CODES.get(kind, 3.0), u.length, u.width, float(u.direction)]
+    return row
 
 
 class World:
@@ -47,11 +69,36 @@ class World:
     """Bounding-box gap below which DTC is computed exactly for the rotated rectangles [m]."""
 
     def __init__(self, config: ScenarioConfig, spec: EpisodeSpec, road: TwoWayRoad | None = None,
-                 ego_length: float = 4.6, ego_width: float = 1.85) -> None:
+                 ego_length: float = 4.6, ego_width: float = 1.85,
+                 perception_bounds: tuple[np.ndarray, np.ndarray] | None = None, compiled: bool = True) -> None:
         self.config = config
         self.road = road if road is not None else TwoWayRoad(config.road)
         self.ego_length = ego_length
         self.ego_width = ego_width
+        self.compiled = compiled
+        """True: :meth:`step` and :meth:`update` run the compiled :func:`sharedenv.world.kernel.world_step`;
+        False: the Python reference of the same arithmetic (the same bits, slower)."""
+        if perception_bounds is None:
+            lo = np.full((ob.N_VEHICLE_SLOTS, ob.SLOT_SIZE), -np.inf)
+            perception_bounds = (lo, -lo)
+        lo, hi = (np.array(b, dtype=np.float64) for b in perception_bounds)
+        if lo.ndim != 2 or lo.shape[1] != ob.SLOT_SIZE or hi.shape != lo.shape:
+            raise ValueError(f"perception_bounds: expected two ({ob.N_VEHICLE_SLOTS}, {ob.SLOT_SIZE}) arrays "
+                             f"(one row per observation slot), got shapes {lo.shape} and {hi.shape}")
+        self._bounds = (lo, hi)
+        paved, edges = self.road.paved_band, self.road.edge_band
+        consts = {"ego_length": ego_length, "ego_width": ego_width, "visibility": 0.0, "paved_lo": paved[0],
+                  "paved_hi": paved[1], "edge_lo": edges[0], "edge_hi": edges[1], "lead_margin": self.LEAD_MARGIN,
+                  "exact_within": self.EXACT_WITHIN, "two": 2.0, "slots": float(lo.shape[0])}
+        self._c = np.concatenate(([consts[f] for f in kernel.C_FIELDS], lo.reshape(-1), hi.reshape(-1)))
+        """The kernel's constants (sharedenv.world.kernel.constants_layout); the visibility is set per episode."""
+        self._car_row: list[float] | None = None
+        self._outs: dict[int, np.ndarray] = {}
+        """Per number of road users: the kernel's output vector (sharedenv.world.kernel.out_layout)."""
+        self.perception = np.zeros(lo.shape)
+        """The perceived users as observation slots (sharedenv.observation: present, ds, l, dv, vl, length),
+        nearest |ds| first, clamped to the ``perception_bounds`` (empty slots: zeros, clamped); float64
+        (n_slots, 6), rewritten by every :meth:`update`."""
         self._stage_times: dict[tuple[int, float], np.ndarray] = {}
         self.reset(spec)
 
@@ -61,26 +108,71 @@ class World:
         lw = c.road.lane_width
         self.spec = spec
         self.t = 0.0
-        self.ego = RoadUser("ego", spec.ego_s0, 0.0, spec.ego_speed0, self.ego_length, self.ego_width)
+        truck_on, moto_on = spec.truck_enabled, spec.moto_enabled
+        rows = [(spec.ego_s0, 0.0, spec.ego_speed0, 0.0)]        # the moving state: the ego, then the users
+        if truck_on:
+            rows.append((spec.truck_s0, 0.0, spec.truck_speed, 0.0))
+        rows.extend((s, lw, v, 0.0) for s, v in zip(spec.oncoming_s0, spec.oncoming_speed, strict=True))
+        if moto_on:
+            rows.append((spec.moto_s0, lw, spec.moto_speed, 0.0))
+        self._x = x = np.array(rows, dtype=np.float64)
+        self.ego = RoadUser("ego", *rows[0][:3], self.ego_length, self.ego_width, state=(x, 0))
+        row = 1
         self.truck: Truck | None = None
-        if spec.truck_enabled:
+        if truck_on:
             tc = c.truck
             idm = (IdmParams(spec.truck_speed, tc.idm_time_gap, tc.idm_standstill, tc.idm_a_max,
                              tc.idm_b_comf) if tc.model == "idm" else None)
-            self.truck = Truck(spec.truck_s0, spec.truck_speed, 0.0, tc.length, tc.width, idm, lw)
-        self.oncoming = [OncomingCar(s, v, lw, c.oncoming.length, c.oncoming.width)
-                         for s, v in zip(spec.oncoming_s0, spec.oncoming_speed, strict=True)]
+            self.truck = Truck(spec.truck_s0, spec.truck_speed, 0.0, tc.length, tc.width, idm, lw, state=(x, row))
+            row += 1
+        length, width = c.oncoming.length, c.oncoming.width
+        self.oncoming = [OncomingCar(s, v, lw, length, width, state=(x, row + k))
+                         for k, (s, v) in enumerate(zip(spec.oncoming_s0, spec.oncoming_speed, strict=True))]
+        row += len(self.oncoming)
         self.motorcycle: Motorcycle | None = None
-        if spec.moto_enabled:
+        if moto_on:
             m = c.motorcycle
             self.motorcycle = Motorcycle(spec.moto_s0, spec.moto_speed, lw, spec.moto_l_invade,
                                          spec.moto_invasion_time, spec.moto_ramp_in, spec.moto_hold,
-                                         spec.moto_ramp_out, m.length, m.width)
-        self.users: list[RoadUser] = ([self.truck] if self.truck else []) + list(self.oncoming) + (
+                                         spec.moto_ramp_out, m.length, m.width, state=(x, row))
+        self.users: list[RoadUser] = ([self.truck] if self.truck else []) + self.oncoming + (
             [self.motorcycle] if self.motorcycle else [])
         self._all = [self.ego, *self.users]
         self._kinds = [u.kind for u in self.users]
+        n = len(self.users)
+        params = _parameters(self.truck) if self.truck is not None else []
+        if self.oncoming:       # the same row for every oncoming car of the scenario
+            if self._car_row is None:
+                self._car_row = _parameters(self.oncoming[0])
+            params += self._car_row * len(self.oncoming)
+        if self.motorcycle is not None:
+            params += _parameters(self.motorcycle)
+        self._p = np.array(params, dtype=np.float64).reshape(n, len(kernel.P_COLUMNS))
+        self._c[kernel.CVIS] = spec.visibility
+        out = self._outs.get(n)
+        if out is None:
+            out = self._outs[n] = np.zeros(kernel.out_layout(n, self._bounds[0].shape[0])[-1][2])
+        self._bind_out(out)
         self.update(spec.ego_s0, 0.0, spec.ego_speed0, 0.0)
+
+    def _bind_out(self, out: np.ndarray) -> None:
+        """Use ``out`` as the kernel's output vector; its parts become the views ``_q``, ``_dtc``, ``_ttc`` and
+        :attr:`perception`."""
+        slots = self._bounds[0].shape[0]
+        parts = {name: out[a:b] for name, a, b in kernel.out_layout(len(self.users), slots)}
+        self._out, self._q, self._dtc, self._ttc = out, parts["queries"], parts["dtc"], parts["ttc"]
+        self.perception = parts["perception"].reshape(slots, ob.SLOT_SIZE)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # views do not survive pickling (each would become a copy of its own): rebound in __setstate__
+        state = self.__dict__.copy()
+        for view in ("_q", "_dtc", "_ttc", "perception"):
+            del state[view]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind_out(self._out)
 
     def step(self, dt: float, ego_s: float, ego_l: float, ego_speed: float, ego_heading: float = 0.0) -> None:
         """Advance the traffic by ``dt`` [s] and update the queries for the ego's new state.
@@ -92,14 +184,50 @@ class World:
             ego_heading: its heading error to the lane [rad].
         """
         self.t += dt
+        if self.compiled:
+            kernel.world_step(self._x, self._p, self._c, self._out, self.t, dt, True, ego_s, ego_l, ego_speed,
+                              ego_heading)
+            self._read_queries()
+            return
         t = self.t
         all_users = self._all
         for u in self.users:
             u.advance(dt, t, all_users)
-        self.update(ego_s, ego_l, ego_speed, ego_heading)
+        self._update_reference(ego_s, ego_l, ego_speed, ego_heading)
 
     def update(self, ego_s: float, ego_l: float, ego_speed: float, ego_heading: float = 0.0) -> None:
         """Recompute every query for the ego state (same arguments as :meth:`step`), traffic unchanged.
+
+        The compiled :func:`sharedenv.world.kernel.world_step`, or :meth:`_update_reference` (``compiled=False``).
+        """
+        if self.compiled:
+            kernel.world_step(self._x, self._p, self._c, self._out, self.t, 0.0, False, ego_s, ego_l, ego_speed,
+                              ego_heading)
+            self._read_queries()
+        else:
+            self._update_reference(ego_s, ego_l, ego_speed, ego_heading)
+
+    def _read_queries(self) -> None:
+        """The query attributes from the kernel's output."""
+        q = self._q.tolist()
+        self._log_values = tuple(q[:15])
+        (self.lead_gap, self.lead_speed, self.oncoming_gap, self.oncoming_closing_speed, self.oncoming_visible,
+         self.ttc, self.ttc_oncoming, self.dtc, self.dtc_oncoming, self.dtc_moto, self.dtc_lead, self.moto_e_y,
+         crashed, off_road, departure, _) = q
+        self.crashed, self.off_road, self.road_departure = crashed == 1.0, off_road == 1.0, departure == 1.0
+
+    @property
+    def dtcs(self) -> list[float]:
+        """Body distance of each road user (aligned with ``users``) [m]."""
+        return self._dtc.tolist()
+
+    @property
+    def ttcs(self) -> list[float]:
+        """Time to collision of each road user (aligned with ``users``) [s]."""
+        return self._ttc.tolist()
+
+    def _update_reference(self, ego_s: float, ego_l: float, ego_speed: float, ego_heading: float = 0.0) -> None:
+        """:meth:`update` in plain Python: the readable reference of the kernel's arithmetic.
 
         Bodies are compared in road coordinates through their bounding boxes along/across the road (extents
         from the rotated half sizes): TTC = longitudinal gap / closing speed while the boxes overlap laterally
@@ -177,7 +305,8 @@ class World:
                     onc_vis, ttc_onc = (1.0 if d <= vis else 0.0), tt
             else:
                 dtc_moto, moto_e_y = d, ul
-        self.dtcs, self.ttcs = dtcs, ttcs
+        self._dtc[:] = dtcs
+        self._ttc[:] = ttcs
         self.crashed = crashed
         self.dtc, self.ttc = dtc, ttc_min
         self.lead_gap, self.lead_speed, self.dtc_lead = lead_gap, lead_speed, dtc_lead
@@ -186,6 +315,15 @@ class World:
         self.dtc_moto, self.moto_e_y = dtc_moto, moto_e_y
         self.off_road = self.road.off_road_extent(ego_l, eya)
         self.road_departure = self.road.road_departure_extent(ego_l, eya)
+        self._log_values = (self.lead_gap, self.lead_speed, self.oncoming_gap, self.oncoming_closing_speed,
+                            self.oncoming_visible, self.ttc, self.ttc_oncoming, self.dtc, self.dtc_oncoming,
+                            self.dtc_moto, self.dtc_lead, self.moto_e_y, 1.0 if self.crashed else 0.0,
+                            1.0 if self.off_road else 0.0, 1.0 if self.road_departure else 0.0)
+        lo, hi, out = self._bounds[0].tolist(), self._bounds[1].tolist(), self.perception
+        seen = self.perceived()
+        for k in range(out.shape[0]):
+            row = [1.0, *seen[k]] if k < len(seen) else [0.0] * out.shape[1]
+            out[k] = [a if v < a else (b if v > b else v) for v, a, b in zip(row, lo[k], hi[k], strict=True)]
 
     # ---------------------------------------------------------------- perception
     def _within(self, distance: float) -> list[tuple[float, float, float, float, float]]:
@@ -252,10 +390,7 @@ class World:
 
     def log_values(self) -> tuple[float, ...]:
         """The values of :attr:`LOG_FIELDS` as floats."""
-        return (self.lead_gap, self.lead_speed, self.oncoming_gap, self.oncoming_closing_speed,
-                self.oncoming_visible, self.ttc, self.ttc_oncoming, self.dtc, self.dtc_oncoming, self.dtc_moto,
-                self.dtc_lead, self.moto_e_y, 1.0 if self.crashed else 0.0, 1.0 if self.off_road else 0.0,
-                1.0 if self.road_departure else 0.0)
+        return self._log_values
 
     def row(self) -> dict[str, float]:
         """The world's log columns (sharedenv.episode_log.LOG_COLUMNS) as floats, by name."""

@@ -189,7 +189,8 @@ class Arbitration(Protocol):
     An implementation may set a class attribute ``uses_predictions = False`` when it never reads
     ``ctx.ego_prediction`` / ``ctx.others_prediction``; the env then skips building them (absent: True). With
     ``uses_ego_prediction = True`` the env builds ``ctx.ego_prediction`` even when no other road user is
-    predicted (absent: False).
+    predicted (absent: False). With ``constant_decision = True`` (the decision is the same for every context and
+    ``decide`` keeps no state) the env decides once per episode, at reset, instead of every period (absent: False).
     """
 
     def reset(self) -> None: ...

@@ -22,6 +22,8 @@ class ManualArbitration:
 
     uses_predictions = False
     """Whether ``decide`` reads the predicted trajectories of the context."""
+    constant_decision = True
+    """``decide`` returns the same decision for every context of a horizon and keeps no state."""
 
     def __init__(self, use_case: str = "corrective") -> None:
         self.ey_lower_value, self.ey_upper_value = _use_case_bounds(use_case)
@@ -38,6 +40,8 @@ class FixedAuthority:
 
     uses_predictions = False
     """Whether ``decide`` reads the predicted trajectories of the context."""
+    constant_decision = True
+    """``decide`` returns the same decision for every context of a horizon and keeps no state."""
 
     def __init__(self, authority: float = 4.0, use_case: str = "corrective") -> None:
         a = float(authority)
