@@ -374,12 +374,11 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         st = self.plant.state.tolist()
         vx, vy = st[IVX], st[IVY]
         e_y, e_psi = self._e_y, self._e_psi
-        e_y_rate = _e_y_rate(vx, vy, e_psi)
 
         # tactical level
         decision = self._decision
         if decision is None:
-            decision = self._checked(self.arbitration.decide(self._context(e_y, e_y_rate, vx)))
+            decision = self._checked(self.arbitration.decide(self._context(e_y, _e_y_rate(vx, vy, e_psi), vx)))
         lam = decision.authority            # a float ≥ 0 (ArbitrationDecision converts and checks it)
         if self._authority_max < lam:       # min(λ, λ_max): a user λ above the max is clipped
             lam = self._authority_max
@@ -540,7 +539,7 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         buffer = self._obs_buffer
         buffer[:ob.N_EGO] = _clamped([self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA],
                                       self._torque_motor, near, far, self._visibility], lows, highs)
-        buffer[ob.N_EGO:] = world.perception.reshape(-1)    # the perceived vehicles, clamped by the world
+        buffer[ob.N_EGO:] = world.perception_flat           # the perceived vehicles, clamped by the world
         return buffer.astype(np.float32)
 
     def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:

@@ -161,12 +161,14 @@ class World:
         slots = self._bounds[0].shape[0]
         parts = {name: out[a:b] for name, a, b in kernel.out_layout(len(self.users), slots)}
         self._out, self._q, self._dtc, self._ttc = out, parts["queries"], parts["dtc"], parts["ttc"]
+        self.perception_flat = parts["perception"]
+        """:attr:`perception` in one row (slot after slot)."""
         self.perception = parts["perception"].reshape(slots, ob.SLOT_SIZE)
 
     def __getstate__(self) -> dict[str, Any]:
         # views do not survive pickling (each would become a copy of its own): rebound in __setstate__
         state = self.__dict__.copy()
-        for view in ("_q", "_dtc", "_ttc", "perception"):
+        for view in ("_q", "_dtc", "_ttc", "perception", "perception_flat"):
             del state[view]
         return state
 
