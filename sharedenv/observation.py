@@ -26,12 +26,13 @@ not seen (padded with zeros).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "OBS_NAMES", "OBS_UNITS", "N_EGO", "N_VEHICLE_SLOTS", "SLOT_SIZE", "OBS_SIZE",
     "E_Y", "E_PSI", "YAW_RATE", "SPEED", "STEERING_ANGLE", "STEERING_RATE", "TORQUE_FELT",
     "CURVATURE_NEAR", "CURVATURE_FAR", "VISIBILITY", "NEAR_PREVIEW", "FAR_PREVIEW",
-    "slot", "vehicles", "observation_bounds",
+    "slot", "vehicles", "observation_bounds", "assemble",
 ]
 
 E_Y, E_PSI, YAW_RATE, SPEED, STEERING_ANGLE, STEERING_RATE, TORQUE_FELT = range(7)
@@ -75,3 +76,21 @@ def observation_bounds() -> tuple[np.ndarray, np.ndarray]:
     low = np.array(ego_low + slot_low * N_VEHICLE_SLOTS, dtype=np.float32)
     high = np.array(ego_high + slot_high * N_VEHICLE_SLOTS, dtype=np.float32)
     return low, high
+
+
+@njit(cache=True)
+def assemble(e_y: float, e_psi: float, yaw_rate: float, speed: float, steering_angle: float, steering_rate: float,
+             torque_felt: float, curvature_near: float, curvature_far: float, visibility: float,
+             vehicles: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The observation as a new float32 array: the N_EGO ego entries (SI units as in the table above) clamped to
+    ``low`` / ``high`` (float64, N_EGO each; NaN passes), then the vehicle slots ``vehicles`` (float64,
+    N_VEHICLE_SLOTS·SLOT_SIZE, already clamped: ``World.perception_flat``). Compiled: one call per env step."""
+    out = np.empty(OBS_SIZE, dtype=np.float32)
+    ego = (e_y, e_psi, yaw_rate, speed, steering_angle, steering_rate, torque_felt, curvature_near, curvature_far,
+           visibility)
+    for i in range(N_EGO):
+        v, lo, hi = ego[i], low[i], high[i]
+        out[i] = lo if v < lo else (hi if v > hi else v)
+    for i in range(OBS_SIZE - N_EGO):
+        out[N_EGO + i] = vehicles[i]
+    return out

@@ -102,11 +102,6 @@ def _e_y_rate(vx: float, vy: float, e_psi: float) -> float:
     return vx * math.sin(e_psi) + vy * math.cos(e_psi)
 
 
-def _clamped(values: list[float], lows: list[float], highs: list[float]) -> list[float]:
-    """``values`` clamped to [low, high] element-wise (NaN passes): plain Python beats np.clip for a few floats."""
-    return [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(values, lows, highs, strict=True)]
-
-
 def _validated_action(action: Any, n: int) -> list[float]:
     """The ``n`` action components (1: steering; 2: steering, pedal); ValueError for NaN/inf, a wrong shape
     (``(n,)``, or ``(1, n)`` for the pedal modes) or a non-numeric dtype."""
@@ -245,10 +240,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         low, high = ob.observation_bounds()
         self.observation_space = SeededBox(low, high, dtype=np.float32)
         # the ego part is clamped here, the vehicle slots by the world (World.perception)
-        self._ego_bounds = (low[:ob.N_EGO].tolist(), high[:ob.N_EGO].tolist())
+        self._ego_bounds = (low[:ob.N_EGO].astype(np.float64), high[:ob.N_EGO].astype(np.float64))
         self._slot_bounds = (low[ob.N_EGO:].astype(np.float64).reshape(ob.N_VEHICLE_SLOTS, ob.SLOT_SIZE),
                              high[ob.N_EGO:].astype(np.float64).reshape(ob.N_VEHICLE_SLOTS, ob.SLOT_SIZE))
-        self._obs_buffer = np.zeros(ob.OBS_SIZE)
         self._dt = self.plant_config.rates.control_dt
         n = self._horizon = self.nmpc_config.N
         self._authority_max = self.nmpc_config.authority_max
@@ -535,12 +529,9 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             near, far = road.curvature(s + ob.NEAR_PREVIEW), road.curvature(s + ob.FAR_PREVIEW)
         else:
             near = far = one
-        lows, highs = self._ego_bounds
-        buffer = self._obs_buffer
-        buffer[:ob.N_EGO] = _clamped([self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA],
-                                      self._torque_motor, near, far, self._visibility], lows, highs)
-        buffer[ob.N_EGO:] = world.perception_flat           # the perceived vehicles, clamped by the world
-        return buffer.astype(np.float32)
+        low, high = self._ego_bounds        # the perceived vehicles come clamped by the world
+        return ob.assemble(self._e_y, self._e_psi, st[IR], st[IVX], st[ITHETA], st[IOMEGA], self._torque_motor, near,
+                           far, self._visibility, world.perception_flat, low, high)
 
     def _reward(self, ds: float, torque_driver: float, terminated: bool) -> tuple[float, dict[str, float]]:
         world = self.world

@@ -20,6 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sharedenv  # noqa: F401
+from sharedenv import observation as ob
 from sharedenv.physics.steering import IVX
 from sharedenv.world import kernel
 from sharedenv.world.traffic import IdmParams, RoadUser, Truck, separation_cs
@@ -143,3 +144,21 @@ def test_pickled_and_copied_worlds_keep_their_buffers_bound() -> None:
         ref.compiled = False
         ref.step(0.05, ref.ego.s + 1.0, 0.0, 25.0)
         assert repr(_state(clone)) == repr(_state(ref))
+
+
+_value = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0, 1e-40]))
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(_value, min_size=10, max_size=10), st.lists(st.floats(-2e3, 2e3), min_size=18, max_size=18))
+def test_assembled_observation_is_the_clamped_float32_vector(head: list[float], slots: list[float]) -> None:
+    """ob.assemble (compiled) = the ego part clamped element-wise in Python (NaN passes, -0.0 kept), then the
+    slots, converted to float32 by numpy."""
+    low, high = (b[:ob.N_EGO].astype(np.float64) for b in ob.observation_bounds())
+    vehicles = np.array(slots)
+    ours = ob.assemble(*head, vehicles, low, high)
+    clamped = [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(head, low.tolist(), high.tolist(),
+                                                                             strict=True)]
+    expected = np.array(clamped + slots, dtype=np.float32)
+    assert ours.dtype == np.float32 and ours.shape == (ob.OBS_SIZE,)
+    assert ours.tobytes() == expected.tobytes()
