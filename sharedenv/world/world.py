@@ -93,9 +93,11 @@ class World:
         self._c = np.concatenate(([consts[f] for f in kernel.C_FIELDS], lo.reshape(-1), hi.reshape(-1)))
         """The kernel's constants (sharedenv.world.kernel.constants_layout); the visibility is set per episode."""
         self._car_row: list[float] | None = None
-        self._outs: dict[int, np.ndarray] = {}
-        """Per number of road users: the kernel's output vector (sharedenv.world.kernel.out_layout)."""
-        self.perception = np.zeros(lo.shape)
+        self._outs: dict[int, tuple[np.ndarray, ...]] = {}
+        """Per number of road users: the kernel's output vector (sharedenv.world.kernel.out_layout) and its views."""
+        self.perception_flat = np.zeros(lo.size)
+        """:attr:`perception` in one row (slot after slot)."""
+        self.perception = self.perception_flat.reshape(lo.shape)
         """The perceived users as observation slots (sharedenv.observation: present, ds, l, dv, vl, length),
         nearest |ds| first, clamped to the ``perception_bounds`` (empty slots: zeros, clamped); float64
         (n_slots, 6), rewritten by every :meth:`update`."""
@@ -112,7 +114,7 @@ class World:
         rows = [(spec.ego_s0, 0.0, spec.ego_speed0, 0.0)]        # the moving state: the ego, then the users
         if truck_on:
             rows.append((spec.truck_s0, 0.0, spec.truck_speed, 0.0))
-        rows.extend((s, lw, v, 0.0) for s, v in zip(spec.oncoming_s0, spec.oncoming_speed, strict=True))
+        rows += [(s, lw, v, 0.0) for s, v in zip(spec.oncoming_s0, spec.oncoming_speed, strict=True)]
         if moto_on:
             rows.append((spec.moto_s0, lw, spec.moto_speed, 0.0))
         self._x = x = np.array(rows, dtype=np.float64)
@@ -138,7 +140,6 @@ class World:
         self.users: list[RoadUser] = ([self.truck] if self.truck else []) + self.oncoming + (
             [self.motorcycle] if self.motorcycle else [])
         self._all = [self.ego, *self.users]
-        self._kinds = [u.kind for u in self.users]
         n = len(self.users)
         params = _parameters(self.truck) if self.truck is not None else []
         if self.oncoming:       # the same row for every oncoming car of the scenario
@@ -149,32 +150,32 @@ class World:
             params += _parameters(self.motorcycle)
         self._p = np.array(params, dtype=np.float64).reshape(n, len(kernel.P_COLUMNS))
         self._c[kernel.CVIS] = spec.visibility
-        out = self._outs.get(n)
-        if out is None:
-            out = self._outs[n] = np.zeros(kernel.out_layout(n, self._bounds[0].shape[0])[-1][2])
-        self._bind_out(out)
+        views = self._outs.get(n)
+        if views is None:
+            views = self._outs[n] = self._views(np.zeros(kernel.out_layout(n, self._bounds[0].shape[0])[-1][2]))
+        self._out, self._q, self._dtc, self._ttc, self.perception_flat, self.perception = views
         self.update(spec.ego_s0, 0.0, spec.ego_speed0, 0.0)
 
-    def _bind_out(self, out: np.ndarray) -> None:
-        """Use ``out`` as the kernel's output vector; its parts become the views ``_q``, ``_dtc``, ``_ttc`` and
-        :attr:`perception`."""
+    def _views(self, out: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``out`` (the kernel's output vector for the current users) and its parts as views: queries, dtc, ttc,
+        perception in one row (:attr:`perception_flat`) and by slot (:attr:`perception`)."""
         slots = self._bounds[0].shape[0]
         parts = {name: out[a:b] for name, a, b in kernel.out_layout(len(self.users), slots)}
-        self._out, self._q, self._dtc, self._ttc = out, parts["queries"], parts["dtc"], parts["ttc"]
-        self.perception_flat = parts["perception"]
-        """:attr:`perception` in one row (slot after slot)."""
-        self.perception = parts["perception"].reshape(slots, ob.SLOT_SIZE)
+        flat = parts["perception"]
+        return out, parts["queries"], parts["dtc"], parts["ttc"], flat, flat.reshape(slots, ob.SLOT_SIZE)
 
     def __getstate__(self) -> dict[str, Any]:
-        # views do not survive pickling (each would become a copy of its own): rebound in __setstate__
+        # views do not survive pickling (each would become a copy of its own): rebuilt in __setstate__
         state = self.__dict__.copy()
         for view in ("_q", "_dtc", "_ttc", "perception", "perception_flat"):
             del state[view]
+        state["_outs"] = {}
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._bind_out(self._out)
+        views = self._outs[len(self.users)] = self._views(self._out)
+        self._out, self._q, self._dtc, self._ttc, self.perception_flat, self.perception = views
 
     def step(self, dt: float, ego_s: float, ego_l: float, ego_speed: float, ego_heading: float = 0.0) -> None:
         """Advance the traffic by ``dt`` [s] and update the queries for the ego's new state.
