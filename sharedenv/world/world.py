@@ -59,7 +59,15 @@ class World:
     near its lane: the ACC then brakes to merge back behind it (gap < 0 alongside it) instead of cruising
     into its side, as a lane-change-aware ACC does. Oncoming = oncoming cars (not the motorcycle);
     ``oncoming_*`` refer to the nearest one whose centre is ahead of the ego's centre, ``dtc_oncoming`` to
-    the nearest at all.
+    the nearest at all. :attr:`perception` holds the driver's perceived users as the observation's slots.
+
+    Args:
+        config, spec: the scenario and the episode (``reset`` takes the next episode's spec).
+        road: the road (default: built from ``config.road``).
+        ego_length, ego_width: the ego's body [m].
+        perception_bounds: (low, high), each (slots, 6): the bounds :attr:`perception` is clamped to (the
+            observation space's vehicle part; default: 3 unbounded slots).
+        compiled: False runs the Python reference instead of :mod:`sharedenv.world.kernel` (tests compare them).
     """
 
     LEAD_MARGIN = 0.5
