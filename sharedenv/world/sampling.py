@@ -101,22 +101,20 @@ class EpisodeSpec:
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-ready dict: tuples become lists, nan (absent truck / motorcycle) becomes None."""
         out = dict(self.__dict__)           # the fields in declaration order (a frozen dataclass, no slots)
-        for name, v in out.items():
-            if type(v) is tuple:
-                out[name] = _plain(v)
-            elif v != v:                    # nan (the fields are str, bool, int, float and tuples)
+        for name in _TUPLE_FIELDS:          # tuples of floats
+            out[name] = [None if x != x else x for x in out[name]]
+        for name in _SCALAR_FIELDS:         # str, bool, int, float: only a float nan is not equal to itself
+            v = out[name]
+            if v != v:
                 out[name] = None
         return out
 
 
-def _plain(v: Any) -> Any:
-    if isinstance(v, tuple):
-        return [_plain(x) for x in v]
-    return None if isinstance(v, float) and math.isnan(v) else v
-
-
 _SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeSpec))
 """The field names of :class:`EpisodeSpec` in declaration order (its ``to_dict`` keys), read once."""
+_TUPLE_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeSpec) if str(f.type).startswith("tuple"))
+"""The fields of :class:`EpisodeSpec` that hold a tuple of floats."""
+_SCALAR_FIELDS = tuple(name for name in _SPEC_FIELDS if name not in _TUPLE_FIELDS)
 
 
 def overtake_duration(gap: float, truck_length: float, ego_length: float, v_truck: float,

@@ -100,7 +100,9 @@ class World:
                   "exact_within": self.EXACT_WITHIN, "two": 2.0, "slots": float(lo.shape[0])}
         self._c = np.concatenate(([consts[f] for f in kernel.C_FIELDS], lo.reshape(-1), hi.reshape(-1)))
         """The kernel's constants (sharedenv.world.kernel.constants_layout); the visibility is set per episode."""
-        self._car_row: list[float] | None = None
+        self._ps: dict[tuple[bool, int, bool], np.ndarray] = {}
+        """Per layout (truck, number of oncoming cars, motorcycle): the kernel's parameter matrix
+        (sharedenv.world.kernel.P_COLUMNS)."""
         self._outs: dict[int, tuple[np.ndarray, ...]] = {}
         """Per number of road users: the kernel's output vector (sharedenv.world.kernel.out_layout) and its views."""
         self.perception_flat = np.zeros(lo.size)
@@ -125,7 +127,7 @@ class World:
         rows += [(s, lw, v, 0.0) for s, v in zip(spec.oncoming_s0, spec.oncoming_speed, strict=True)]
         if moto_on:
             rows.append((spec.moto_s0, lw, spec.moto_speed, 0.0))
-        self._x = x = np.array(rows, dtype=np.float64)
+        self._x = x = np.array(rows, dtype=np.float64)     # (a list of tuples: numpy's fast path)
         self.ego = RoadUser("ego", *rows[0][:3], self.ego_length, self.ego_width, state=(x, 0))
         row = 1
         self.truck: Truck | None = None
@@ -149,14 +151,19 @@ class World:
             [self.motorcycle] if self.motorcycle else [])
         self._all = [self.ego, *self.users]
         n = len(self.users)
-        params = _parameters(self.truck) if self.truck is not None else []
-        if self.oncoming:       # the same row for every oncoming car of the scenario
-            if self._car_row is None:
-                self._car_row = _parameters(self.oncoming[0])
-            params += self._car_row * len(self.oncoming)
-        if self.motorcycle is not None:
-            params += _parameters(self.motorcycle)
-        self._p = np.array(params, dtype=np.float64).reshape(n, len(kernel.P_COLUMNS))
+        # the parameter rows: read off the road users once per layout (the scenario fixes them), then only the
+        # episode's drawn values are written: the truck's IDM desired speed, the motorcycle's invasion profile
+        layout = (truck_on, len(self.oncoming), moto_on)
+        p = self._ps.get(layout)
+        if p is None:
+            p = self._ps[layout] = np.array([_parameters(u) for u in self.users]).reshape(n, len(kernel.P_COLUMNS))
+        else:
+            if self.truck is not None and self.truck.idm is not None:
+                p[0, kernel.PV0] = spec.truck_speed
+            if self.motorcycle is not None:
+                p[n - 1, kernel.PLBASE:] = (lw, spec.moto_l_invade, spec.moto_invasion_time, spec.moto_ramp_in,
+                                            spec.moto_hold, spec.moto_ramp_out)
+        self._p = p
         self._c[kernel.CVIS] = spec.visibility
         views = self._outs.get(n)
         if views is None:

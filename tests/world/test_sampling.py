@@ -66,3 +66,30 @@ def test_batched_draws_equal_numpys_uniform_one_by_one(ranges: list, seed: int) 
     assert np.array_equal(np.array(got, dtype=float).view(np.int64), np.array(want, dtype=float).view(np.int64))
     assert all(type(v) is float for v in got)
     assert one.random() == batch.random()
+
+
+def _to_dict_reference(spec: object) -> dict:
+    """EpisodeSpec.to_dict as first written: every tuple as a list (nan elements None), every nan None."""
+    def plain(v: object) -> object:
+        if isinstance(v, tuple):
+            return [plain(x) for x in v]
+        return None if isinstance(v, float) and math.isnan(v) else v
+
+    out = dict(spec.__dict__)
+    for name, v in out.items():
+        out[name] = plain(v) if type(v) is tuple else (None if v != v else v)
+    return out
+
+
+def test_spec_to_dict_equals_its_reference_on_sampled_and_nan_specs() -> None:
+    from sharedenv.world.sampling import sample_episode
+
+    rng = np.random.default_rng(11)
+    for name in ("corrective", "evasive", "corrective_curved", "evasive_curved"):
+        cfg = load_scenario(name)
+        for _ in range(50):
+            spec = sample_episode(cfg, rng)
+            assert repr(spec.to_dict()) == repr(_to_dict_reference(spec))
+        odd = dataclasses.replace(spec, oncoming_s0=(math.nan, 1.0), truck_speed=math.nan, visibility=math.inf)
+        assert repr(odd.to_dict()) == repr(_to_dict_reference(odd))
+        assert odd.to_dict()["oncoming_s0"] == [None, 1.0] and odd.to_dict()["truck_speed"] is None

@@ -162,3 +162,17 @@ def test_assembled_observation_is_the_clamped_float32_vector(head: list[float], 
     expected = np.array(clamped + slots, dtype=np.float32)
     assert ours.dtype == np.float32 and ours.shape == (ob.OBS_SIZE,)
     assert ours.tobytes() == expected.tobytes()
+
+
+@pytest.mark.parametrize("env_id", ["sharedenv/Corrective-v1", "sharedenv/Evasive-v1"])
+def test_parameter_rows_are_those_of_the_road_users(env_id: str) -> None:
+    """World.reset fills the kernel's parameter rows from the scenario's row of each kind plus the episode's drawn
+    values: they equal the rows read off the road user objects, episode after episode."""
+    from sharedenv.world.world import _parameters
+
+    env = gym.make(env_id, arbitration="manual").unwrapped
+    for seed in range(30):
+        env.reset(seed=seed)
+        world = env.world
+        expected = np.array([_parameters(u) for u in world.users]).reshape(len(world.users), -1)
+        assert world._p.tobytes() == expected.tobytes(), seed
