@@ -6,11 +6,11 @@ users (the motion models of :mod:`sharedenv.world.traffic`: constant speed, the 
 invasion profile), then computes the body distances, TTCs, the ACC's lead, the oncoming queries, the off-road
 flags and the driver's perceived road users (:meth:`World.perceived`, the observation's vehicle slots).
 
-The Python classes of :mod:`sharedenv.world.traffic` and ``World.update_reference`` are the readable
+The Python classes of :mod:`sharedenv.world.traffic` and ``World._update_reference`` are the readable
 reference of the same arithmetic; this module repeats it operation for operation, so the results are the same
 bits (``tests/world/test_world_kernel.py`` compares them on random situations and whole episodes). Two things keep
 it so: :func:`py_hypot` is CPython's ``math.hypot`` (the C library's ``hypot`` rounds differently), and every
-``x ** 2`` of the reference is ``x ** C[C_TWO]`` with the exponent read at run time, so that LLVM keeps the C
+``x ** 2`` of the reference is ``x ** C[CTWO]`` with the exponent read at run time, so that LLVM keeps the C
 library's ``pow`` (which CPython's ``**`` calls, and which differs from ``x * x`` in ≈ 0.1 % of cases) instead of
 folding it into a multiplication. No fast-math: every operation rounds as in Python.
 """
@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from sharedenv.observation import SLOT_SIZE
 
 __all__ = ["py_hypot", "world_step", "constants_layout", "out_layout", "KIND_CODES", "X_COLUMNS", "P_COLUMNS",
            "C_FIELDS", "Q_FIELDS"]
@@ -60,7 +62,7 @@ _NQ, _NC = len(Q_FIELDS), len(C_FIELDS)
 def constants_layout(slots: int) -> list[tuple[str, int, int]]:
     """(name, start, stop) of the parts of the constants vector ``C``: the :data:`C_FIELDS`, then the lower and
     the upper perception bounds, (slots, 6) each in row order."""
-    nc, nb = len(C_FIELDS), 6 * slots
+    nc, nb = len(C_FIELDS), SLOT_SIZE * slots
     return [("fields", 0, nc), ("perception_lo", nc, nc + nb), ("perception_hi", nc + nb, nc + 2 * nb)]
 
 
@@ -69,7 +71,7 @@ def out_layout(n_users: int, slots: int) -> list[tuple[str, int, int]]:
     distances [m], their TTCs [s], the perception slots ((slots, 6) in row order)."""
     nq = len(Q_FIELDS)
     return [("queries", 0, nq), ("dtc", nq, nq + n_users), ("ttc", nq + n_users, nq + 2 * n_users),
-            ("perception", nq + 2 * n_users, nq + 2 * n_users + 6 * slots)]
+            ("perception", nq + 2 * n_users, nq + 2 * n_users + SLOT_SIZE * slots)]
 
 
 # ----------------------------------------------------------------------------------------------- arithmetic
@@ -311,7 +313,7 @@ def world_step(X, P, C, OUT, t, dt, advance, ego_s, ego_l, ego_speed, ego_headin
     DTC = OUT[nq:nq + n]
     TTC = OUT[nq + n:nq + 2 * n]
     slots = int(C[CSLOTS])
-    width = 6
+    width = SLOT_SIZE
     SEEN = OUT[nq + 2 * n:].reshape(slots, width)
     nc = _NC
     LO = C[nc:nc + slots * width].reshape(slots, width)
