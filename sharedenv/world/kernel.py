@@ -26,7 +26,7 @@ from numba import njit
 
 from sharedenv.observation import SLOT_SIZE
 
-__all__ = ["py_hypot", "world_step", "constants_layout", "out_layout", "KIND_CODES", "X_COLUMNS", "P_COLUMNS",
+__all__ = ["py_hypot", "world_step", "out_layout", "KIND_CODES", "X_COLUMNS", "P_COLUMNS",
            "C_FIELDS", "Q_FIELDS"]
 
 X_COLUMNS = ("s", "l", "speed", "vl")
@@ -47,9 +47,10 @@ the motorcycle's invasion profile (sharedenv.world.traffic.Motorcycle)."""
 
 C_FIELDS = ("ego_length", "ego_width", "visibility", "paved_lo", "paved_hi", "edge_lo", "edge_hi", "lead_margin",
             "exact_within", "two", "slots")
-"""The constants of one episode (``World`` fills them at reset): the ego body [m], the driver's visibility [m], the
-paved lanes' and the road's lateral edges [m], ``World.LEAD_MARGIN`` and ``World.EXACT_WITHIN`` [m], the exponent
-2 (read at run time, see the module docstring) and the number of perception slots."""
+"""The first entries of the constants vector ``C`` (``World`` fills them; the visibility per episode): the ego body
+[m], the driver's visibility [m], the paved lanes' and the road's lateral edges [m], ``World.LEAD_MARGIN`` and
+``World.EXACT_WITHIN`` [m], the exponent 2 (read at run time, see the module docstring) and the number of
+perception slots; then the lower and the upper perception bounds, (slots, SLOT_SIZE) each in row order."""
 (CLEN, CWID, CVIS, CPAVLO, CPAVHI, CEDGLO, CEDGHI, CMARGIN, CNEAR, CTWO, CSLOTS) = range(len(C_FIELDS))
 
 Q_FIELDS = ("lead_gap", "lead_speed", "oncoming_gap", "oncoming_closing_speed", "oncoming_visible", "ttc",
@@ -57,13 +58,6 @@ Q_FIELDS = ("lead_gap", "lead_speed", "oncoming_gap", "oncoming_closing_speed", 
             "road_departure", "n_perceived")
 """The queries :func:`world_step` writes, in this order (``World.LOG_FIELDS`` then the perception count)."""
 _NQ, _NC = len(Q_FIELDS), len(C_FIELDS)
-
-
-def constants_layout(slots: int) -> list[tuple[str, int, int]]:
-    """(name, start, stop) of the parts of the constants vector ``C``: the :data:`C_FIELDS`, then the lower and
-    the upper perception bounds, (slots, 6) each in row order."""
-    nc, nb = len(C_FIELDS), SLOT_SIZE * slots
-    return [("fields", 0, nc), ("perception_lo", nc, nc + nb), ("perception_hi", nc + nb, nc + 2 * nb)]
 
 
 def out_layout(n_users: int, slots: int) -> list[tuple[str, int, int]]:
@@ -305,7 +299,7 @@ def world_step(X, P, C, OUT, t, dt, advance, ego_s, ego_l, ego_speed, ego_headin
     """Advance the users by ``dt`` to time ``t`` (if ``advance``), set the ego (row 0 of ``X``) and compute the
     queries (``World.update``) into ``OUT`` (:func:`out_layout`): the :data:`Q_FIELDS`, per user the body distance
     [m] and the TTC [s], and the perceived users within the visibility, nearest |ds| first, as observation slots
-    (present, ds, l, dv, vl, length) clamped to the bounds in ``C`` (:func:`constants_layout`; empty slots: zeros,
+    (present, ds, l, dv, vl, length) clamped to the bounds in ``C`` (:data:`C_FIELDS`; empty slots: zeros,
     clamped). Few arguments on purpose: each array costs ≈ 0.1 µs of numba's dispatch."""
     n = P.shape[0]
     nq = _NQ

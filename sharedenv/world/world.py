@@ -59,7 +59,9 @@ class World:
     near its lane: the ACC then brakes to merge back behind it (gap < 0 alongside it) instead of cruising
     into its side, as a lane-change-aware ACC does. Oncoming = oncoming cars (not the motorcycle);
     ``oncoming_*`` refer to the nearest one whose centre is ahead of the ego's centre, ``dtc_oncoming`` to
-    the nearest at all. :attr:`perception` holds the driver's perceived users as the observation's slots.
+    the nearest at all. ``perception`` holds the driver's perceived users as observation slots (sharedenv.observation:
+    present, ds, l, dv, vl, length), nearest |ds| first, clamped to ``perception_bounds`` (empty slots: zeros,
+    clamped), float64 (slots, 6), rewritten by every :meth:`update`; ``perception_flat`` is the same in one row.
 
     Args:
         config, spec: the scenario and the episode (``reset`` takes the next episode's spec).
@@ -99,18 +101,12 @@ class World:
                   "paved_hi": paved[1], "edge_lo": edges[0], "edge_hi": edges[1], "lead_margin": self.LEAD_MARGIN,
                   "exact_within": self.EXACT_WITHIN, "two": 2.0, "slots": float(lo.shape[0])}
         self._c = np.concatenate(([consts[f] for f in kernel.C_FIELDS], lo.reshape(-1), hi.reshape(-1)))
-        """The kernel's constants (sharedenv.world.kernel.constants_layout); the visibility is set per episode."""
+        """The kernel's constants (sharedenv.world.kernel.C_FIELDS, then the perception bounds)."""
         self._ps: dict[tuple[bool, int, bool], np.ndarray] = {}
         """Per layout (truck, number of oncoming cars, motorcycle): the kernel's parameter matrix
         (sharedenv.world.kernel.P_COLUMNS)."""
         self._outs: dict[int, tuple[np.ndarray, ...]] = {}
         """Per number of road users: the kernel's output vector (sharedenv.world.kernel.out_layout) and its views."""
-        self.perception_flat = np.zeros(lo.size)
-        """:attr:`perception` in one row (slot after slot)."""
-        self.perception = self.perception_flat.reshape(lo.shape)
-        """The perceived users as observation slots (sharedenv.observation: present, ds, l, dv, vl, length),
-        nearest |ds| first, clamped to the ``perception_bounds`` (empty slots: zeros, clamped); float64
-        (n_slots, 6), rewritten by every :meth:`update`."""
         self._stage_times: dict[tuple[int, float], np.ndarray] = {}
         self.reset(spec)
 
