@@ -39,6 +39,7 @@ from sharedenv.control.arbitration.base import (
 )
 from sharedenv.control.nmpc.model import lane_local_state
 from sharedenv.control.nmpc.solver import NmpcSolution, SharedSteeringNMPC
+from sharedenv.envs.seeding import np_random
 from sharedenv.envs.spaces import SeededBox
 from sharedenv.episode_log import MODE_CODES, EpisodeLog
 from sharedenv.kpi import KpiConfig, episode_kpis
@@ -266,7 +267,10 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         if isinstance(seed, bool):      # Gymnasium would take True as seed 1
             raise ValueError(f"reset: seed = {seed!r}: expected an integer ≥ 0 or None")
-        super().reset(seed=seed)
+        if seed is None:
+            super().reset()
+        else:       # what Gymnasium's Env.reset does with a seed, with a generator built without numpy's seeding
+            self._np_random, self._np_random_seed = np_random(seed)     # machinery (the same state)
         options = dict(options or {})
         arm = options.pop("driver_arm", None)
         if options:
