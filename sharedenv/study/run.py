@@ -213,6 +213,12 @@ class LocalPool:
         self._started: Any = None
         """Shared count of the workers whose initializer has finished."""
         self._lock = threading.Lock()
+        self._progress = time.monotonic()
+        """When a batch last finished, batches were last submitted or the pool was created (monotonic) [s]."""
+        self._longest = 0.0
+        """The most simulated time of any batch submitted to this pool [s] (:func:`_simulated`)."""
+        self._hung: tuple[ProcessPoolExecutor | None, float] = (None, 0.0)
+        """The executor last broken up as hung, and the limit it exceeded [s]."""
 
     def _executor(self, workers: int) -> ProcessPoolExecutor:
         with self._lock:
@@ -223,6 +229,7 @@ class LocalPool:
                 self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                                  initargs=(self._ready, self._started))
                 self._size = workers
+                self._progress = time.monotonic()
             return self._pool
 
     def start(self, workers: int) -> None:
@@ -255,18 +262,22 @@ class LocalPool:
 
         A worker that dies (killed, out of memory, a crash in compiled code) breaks the whole executor: every
         batch not yet yielded is then run again on a new pool, with a ``RuntimeWarning`` (a batch is a pure
-        function of its jobs, so the results are the same). After :data:`_RESTARTS` restarts in a row with no
-        batch finishing in between, :class:`WorkerLostError` names the batches left."""
+        function of its jobs, so the results are the same). So does a worker that hangs (alive, but its batch
+        never ends: stopped, deadlocked, an endless loop): when no batch of the busy pool has finished for
+        :func:`_hang_limit` s, its workers are killed and the pool restarts. After :data:`_RESTARTS` restarts in
+        a row with no batch finishing in between, :class:`WorkerLostError` names the batches left."""
         if workers <= 1 or (len(batches) <= 1 and self._pool is None):
             for b in batches:
                 yield run_batch(b)
             return
         todo = dict(enumerate(batches))
         restarts = 0
+        self._longest = max([self._longest, *map(_simulated, batches)])
         while todo:
             pool = self._executor(workers)
             futures: dict[Future[list[EpisodeResult]], int] = {}
             lost: BaseException | None = None
+            self._progress = time.monotonic()
             try:
                 for i, b in todo.items():
                     futures[pool.submit(run_batch, b)] = i
@@ -279,6 +290,10 @@ class LocalPool:
                     done, pending = wait(pending, timeout=_POLL, return_when=FIRST_COMPLETED)
                     if not done:
                         dead_since = _watch(pool, dead_since)
+                        limit = _hang_limit(self._longest)
+                        if self._hung[0] is not pool and time.monotonic() - self._progress > limit:
+                            self._hung = (pool, limit)      # every batch then ends with BrokenProcessPool
+                            _break_up(pool)
                         continue
                     for fut in done:
                         try:
@@ -288,19 +303,23 @@ class LocalPool:
                             continue
                         del todo[futures[fut]]
                         restarts = 0
+                        self._progress = time.monotonic()
                         yield results
             finally:
                 for fut in pending:
                     fut.cancel()
             if lost is not None:
+                hung = self._hung[1] if self._hung[0] is pool else None   # the limit a hung pool exceeded [s]
                 replaced = self._discard(pool)
                 restarts += 1
                 if restarts > _RESTARTS:
-                    raise WorkerLostError(_lost_message([batches[i] for i in todo], restarts)) from lost
+                    raise WorkerLostError(_lost_message([batches[i] for i in todo], restarts, hung)) from lost
                 if replaced:            # one warning per broken pool, however many sweep rows shared it
-                    warnings.warn(f"sharedenv: a worker of the local pool died; {len(todo)} batch(es) run again on "
-                                  f"a new pool (restart {restarts} of at most {_RESTARTS} in a row)", RuntimeWarning,
-                                  stacklevel=2)
+                    what = ("a worker of the local pool died" if hung is None else
+                            f"the local pool finished no batch for {hung:.0f} s (a worker hung): its workers were "
+                            "stopped")
+                    warnings.warn(f"sharedenv: {what}; {len(todo)} batch(es) run again on a new pool (restart "
+                                  f"{restarts} of at most {_RESTARTS} in a row)", RuntimeWarning, stacklevel=2)
 
     def _discard(self, pool: ProcessPoolExecutor) -> bool:
         """Drop ``pool`` (broken) so that the next call creates a new one, and end its processes; False (and
@@ -343,6 +362,26 @@ _POLL = 1.0
 _STALL = 5.0
 """How long a dead worker may go unnoticed by the executor before the pool is broken up by force [s]."""
 
+_HANG_MIN = 120.0
+"""Time without a finished batch after which a busy pool counts as hung, at least [s]: it covers a new worker's
+start-up (imports, compiled kernels, building its envs; a few seconds)."""
+
+_HANG_RATE = 1.0
+"""The slowest a running batch can credibly be [simulated s per wall s]: the envs run at ≥ 100× real time on the
+machines measured (benchmarks/README.md), so a worker slower than real time is stuck."""
+
+
+def _simulated(batch: Batch) -> float:
+    """The most simulated time a batch's episodes can take (each at most its scenario's duration) [s]."""
+    return len(batch.jobs) * batch.scenario.duration
+
+
+def _hang_limit(longest: float) -> float:
+    """How long a busy pool may go without a finished batch before it counts as hung [s]: :data:`_HANG_MIN` plus
+    twice the longest batch (``longest``, simulated s) at :data:`_HANG_RATE`. Without a hang a batch finishes at
+    least every longest-batch time (some worker is always running one)."""
+    return _HANG_MIN + 2.0 * longest / _HANG_RATE
+
 
 def _processes(pool: ProcessPoolExecutor) -> list[Any]:
     """The executor's worker processes (its private table: none once it is shut down)."""
@@ -384,16 +423,20 @@ def _break_up(pool: ProcessPoolExecutor) -> None:
 
 
 class WorkerLostError(RuntimeError):
-    """The local pool's workers kept dying while running a study's batches (:meth:`LocalPool.__call__`)."""
+    """The local pool's workers kept dying (or hanging) while running a study's batches
+    (:meth:`LocalPool.__call__`)."""
 
 
-def _lost_message(batches: Sequence[Batch], restarts: int) -> str:
-    """The :class:`WorkerLostError` text: how often the pool broke and the episodes (stems) left to run."""
+def _lost_message(batches: Sequence[Batch], restarts: int, hung: float | None = None) -> str:
+    """The :class:`WorkerLostError` text: how often the pool broke (the last time: a death, or a hang past the
+    limit ``hung`` [s]) and the episodes (stems) left to run."""
     jobs = [j for b in batches for j in b.jobs]
     named = ", ".join(j.stem for j in jobs[:4])
     more = f" and {len(jobs) - 4} more" if len(jobs) > 4 else ""
-    return (f"a worker of the local pool died {restarts} times in a row (killed, out of memory or a crash) while "
-            f"running {len(jobs)} episode(s): {named}{more}; the finished episodes are stored, a rerun resumes")
+    what = ("died {} times in a row (killed, out of memory or a crash)" if hung is None else
+            f"broke {{}} times in a row, the last time hung (no batch finished for {hung:.0f} s)").format(restarts)
+    return (f"a worker of the local pool {what} while running {len(jobs)} episode(s): {named}{more}; the "
+            "finished episodes are stored, a rerun resumes")
 
 
 def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:

@@ -1,6 +1,6 @@
 """The local backend's pool (start-up in the background, workers forked from a fork server, a restart when a worker
-dies: killed mid-study, mid-sweep, at start-up or while sending its result) and the trace episode chosen while a
-study's episodes come in."""
+dies: killed mid-study, mid-sweep, at start-up or while sending its result; or hangs: stopped mid-study) and the
+trace episode chosen while a study's episodes come in."""
 
 from __future__ import annotations
 
@@ -196,6 +196,100 @@ def test_workers_that_keep_dying_end_the_study_with_a_clear_error(tmp_path, monk
         stop.set()
         killer.join()
     assert (tmp_path / "study.json").exists() and not (tmp_path / "kpis.json").exists()
+
+
+def _stop_workers(pool: LocalPool, stop: threading.Event, when: Path | None = None, once: bool = True) -> None:
+    """SIGSTOP the pool's worker processes (alive, but they never finish their batch): once the first episode
+    file exists under ``when`` (then one worker, once), or every worker as soon as it exists (``once=False``)
+    until ``stop`` is set. The pool's hang watchdog kills them (SIGKILL ends a stopped process)."""
+    stopped: set[int] = set()
+    while not stop.is_set():
+        executor = pool._pool
+        procs = [] if executor is None else run_module._processes(executor)
+        ready = when is None or any(when.rglob("*.json"))
+        if procs and ready:
+            for p in procs[:1] if once else procs:
+                if p.pid is not None and p.pid not in stopped:
+                    try:
+                        os.kill(p.pid, signal.SIGSTOP)
+                        stopped.add(p.pid)
+                    except ProcessLookupError:
+                        pass
+            if once:
+                return
+        time.sleep(0.002)
+
+
+def _short_hang_limit(monkeypatch: pytest.MonkeyPatch, seconds: float) -> None:
+    """A hang limit of ``seconds`` whatever the batches' simulated time, polled every 0.1 s."""
+    monkeypatch.setattr(run_module, "_POLL", 0.1)
+    monkeypatch.setattr(run_module, "_HANG_MIN", seconds)
+    monkeypatch.setattr(run_module, "_HANG_RATE", 1e12)
+
+
+def test_the_hang_limit_scales_with_the_longest_batch():
+    """120 s plus twice the longest batch's simulated time at real time: a batch of 4 episodes of 40 s, which runs
+    in ≈ 2 s, may take 440 s; one of 4 one-hour episodes 8 h."""
+    assert run_module._hang_limit(0.0) == 120.0
+    assert run_module._hang_limit(4 * 40.0) == 440.0
+    assert run_module._hang_limit(4 * 3600.0) == 120.0 + 8 * 3600.0
+    config = _small_study(Path("unused"), 2)
+    batch = run_module.Batch(config.use_case, config.scenario_config(), config.action_mode,
+                             tuple(make_jobs(config)[:3]), config.kpi_config())
+    assert run_module._simulated(batch) == 3 * 6.0
+
+
+@pytest.mark.slow
+def test_a_hung_worker_costs_a_restart_not_the_study(tmp_path, monkeypatch):
+    """A worker stopped mid-study (alive, its batch never ends): the other worker runs the remaining batches,
+    then no batch finishes for the hang limit; the pool's workers are killed and the stopped worker's batch runs
+    again on a new pool (with a warning), and kpis.json is byte for byte the one-worker study's."""
+    reference = run_study(_small_study(tmp_path / "one", 1), progress=False)
+    _short_hang_limit(monkeypatch, 3.0)
+    out = tmp_path / "two"
+    stop = threading.Event()
+    with LocalPool() as pool:
+        pool.start(2)
+        pool.ready(timeout=120.0)
+        stopper = threading.Thread(target=_stop_workers, args=(pool, stop, out / "episodes"), daemon=True)
+        stopper.start()
+        with pytest.warns(RuntimeWarning, match=r"finished no batch for 3 s \(a worker hung\)"):
+            result = run_study(_small_study(out, 2), progress=False, backend=pool)
+        stop.set()
+        stopper.join()
+    assert result.episodes_run == 32
+    assert result.paths["kpis"].read_bytes() == reference.paths["kpis"].read_bytes()
+
+
+@pytest.mark.slow
+def test_workers_that_keep_hanging_end_the_study_with_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(run_module, "_RESTARTS", 1)
+    _short_hang_limit(monkeypatch, 2.0)
+    stop = threading.Event()
+    with LocalPool() as pool:
+        stopper = threading.Thread(target=_stop_workers, args=(pool, stop, None, False), daemon=True)
+        stopper.start()
+        with pytest.warns(RuntimeWarning, match="a worker hung.*restart 1 of at most 1"), \
+                pytest.raises(WorkerLostError, match=r"broke 2 times in a row, the last time hung \(no batch "
+                                                     r"finished for 2 s\) .* 32 episode\(s\): baseline/"):
+            run_study(_small_study(tmp_path, 2), progress=False, backend=pool)
+        stop.set()
+        stopper.join()
+    assert (tmp_path / "study.json").exists() and not (tmp_path / "kpis.json").exists()
+
+
+def test_an_idle_pool_is_not_taken_for_a_hung_one(tmp_path):
+    """The hang clock runs while batches are pending only: a pool left idle for longer than the limit between
+    two studies (set back here instead of waited for) runs the next study without a restart."""
+    import warnings
+
+    with LocalPool() as pool:
+        run_study(_small_study(tmp_path / "a", 2), progress=False, backend=pool)
+        pool._progress -= 10 * run_module._hang_limit(pool._longest)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            result = run_study(_small_study(tmp_path / "b", 2), progress=False, backend=pool)
+    assert result.episodes_run == 32
 
 
 _SWEEP = """
