@@ -269,8 +269,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"reset: seed = {seed!r}: expected an integer ≥ 0 or None")
         if seed is None:
             super().reset()
-        else:       # what Gymnasium's Env.reset does with a seed, with a generator built without numpy's seeding
-            self._np_random, self._np_random_seed = np_random(seed)     # machinery (the same state)
+        else:   # Gymnasium's Env.reset with a seed: the same generator, built without numpy's seeding machinery
+            self._np_random, self._np_random_seed = np_random(seed)
         options = dict(options or {})
         arm = options.pop("driver_arm", None)
         if options:

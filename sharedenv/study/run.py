@@ -280,7 +280,9 @@ class LocalPool:
             self._progress = time.monotonic()
             try:
                 for i, b in todo.items():
-                    futures[pool.submit(run_batch, b)] = i
+                    fut = pool.submit(run_batch, b)
+                    fut.add_done_callback(self._note_progress)
+                    futures[fut] = i
             except (BrokenProcessPool, OSError) as exc:   # it broke while starting a worker (its pipes closed)
                 lost = exc
             pending = set(futures)
@@ -303,7 +305,6 @@ class LocalPool:
                             continue
                         del todo[futures[fut]]
                         restarts = 0
-                        self._progress = time.monotonic()
                         yield results
             finally:
                 for fut in pending:
@@ -320,6 +321,10 @@ class LocalPool:
                             "stopped")
                     warnings.warn(f"sharedenv: {what}; {len(todo)} batch(es) run again on a new pool (restart "
                                   f"{restarts} of at most {_RESTARTS} in a row)", RuntimeWarning, stacklevel=2)
+
+    def _note_progress(self, _: Future[list[EpisodeResult]]) -> None:
+        """A batch of the pool finished (run by the executor's thread as it happens, whoever waits for it)."""
+        self._progress = time.monotonic()
 
     def _discard(self, pool: ProcessPoolExecutor) -> bool:
         """Drop ``pool`` (broken) so that the next call creates a new one, and end its processes; False (and
@@ -378,8 +383,8 @@ def _simulated(batch: Batch) -> float:
 
 def _hang_limit(longest: float) -> float:
     """How long a busy pool may go without a finished batch before it counts as hung [s]: :data:`_HANG_MIN` plus
-    twice the longest batch (``longest``, simulated s) at :data:`_HANG_RATE`. Without a hang a batch finishes at
-    least every longest-batch time (some worker is always running one)."""
+    twice the longest batch (``longest``, simulated s) at :data:`_HANG_RATE`. Without a hang some worker is always
+    running a batch, so one finishes at least once per longest batch's run time."""
     return _HANG_MIN + 2.0 * longest / _HANG_RATE
 
 
@@ -433,8 +438,8 @@ def _lost_message(batches: Sequence[Batch], restarts: int, hung: float | None = 
     jobs = [j for b in batches for j in b.jobs]
     named = ", ".join(j.stem for j in jobs[:4])
     more = f" and {len(jobs) - 4} more" if len(jobs) > 4 else ""
-    what = ("died {} times in a row (killed, out of memory or a crash)" if hung is None else
-            f"broke {{}} times in a row, the last time hung (no batch finished for {hung:.0f} s)").format(restarts)
+    what = (f"died {restarts} times in a row (killed, out of memory or a crash)" if hung is None else
+            f"broke {restarts} times in a row, the last time hung (no batch finished for {hung:.0f} s)")
     return (f"a worker of the local pool {what} while running {len(jobs)} episode(s): {named}{more}; the "
             "finished episodes are stored, a rerun resumes")
 
