@@ -1,6 +1,6 @@
 """A seeded reset's generator without numpy's seeding machinery: :func:`np_random` returns what
 ``gymnasium.utils.seeding.np_random(seed)`` returns (a ``Generator`` over ``PCG64(SeedSequence(seed))``, and the
-seed), the same draws bit for bit, in a few µs instead of ≈ 13 µs (≈ 35 µs inside an env's reset, where
+seed), the same draws bit for bit, in ≈ 3.5 µs instead of ≈ 13-17 µs (≈ 35 µs inside an env's reset, where
 ``SeedSequence``'s numpy temporaries, its ``errstate`` context and its Python-level cycling run with cold caches).
 
 How: ``PCG64`` accepts any :class:`numpy.random.bit_generator.ISeedSequence` (numpy's documented interface for
