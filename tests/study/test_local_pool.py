@@ -89,9 +89,11 @@ def _small_study(out: Path, workers: int) -> StudyConfig:
                        overrides={"duration": 6.0})
 
 
-def _kill_workers(pool: LocalPool, stop: threading.Event, when: Path | None = None, once: bool = True) -> None:
-    """SIGKILL the pool's current worker processes: once the first episode file exists under ``when`` (then
-    one worker, once), or every worker as soon as it exists (``once=False``) until ``stop`` is set."""
+def _kill_workers(pool: LocalPool, stop: threading.Event, when: Path | None = None, once: bool = True,
+                  sig: int = signal.SIGKILL) -> None:
+    """Send ``sig`` (SIGKILL; SIGSTOP: alive, but never finishing its batch) to the pool's current worker
+    processes: once the first episode file exists under ``when`` (then one worker, once), or every worker as soon
+    as it exists (``once=False``) until ``stop`` is set."""
     while not stop.is_set():
         executor = pool._pool
         procs = [] if executor is None else run_module._processes(executor)
@@ -100,7 +102,7 @@ def _kill_workers(pool: LocalPool, stop: threading.Event, when: Path | None = No
             for p in procs[:1] if once else procs:
                 if p.pid is not None:
                     try:
-                        os.kill(p.pid, signal.SIGKILL)
+                        os.kill(p.pid, sig)
                     except ProcessLookupError:
                         pass
             if once:
@@ -198,28 +200,6 @@ def test_workers_that_keep_dying_end_the_study_with_a_clear_error(tmp_path, monk
     assert (tmp_path / "study.json").exists() and not (tmp_path / "kpis.json").exists()
 
 
-def _stop_workers(pool: LocalPool, stop: threading.Event, when: Path | None = None, once: bool = True) -> None:
-    """SIGSTOP the pool's worker processes (alive, but they never finish their batch): once the first episode
-    file exists under ``when`` (then one worker, once), or every worker as soon as it exists (``once=False``)
-    until ``stop`` is set. The pool's hang watchdog kills them (SIGKILL ends a stopped process)."""
-    stopped: set[int] = set()
-    while not stop.is_set():
-        executor = pool._pool
-        procs = [] if executor is None else run_module._processes(executor)
-        ready = when is None or any(when.rglob("*.json"))
-        if procs and ready:
-            for p in procs[:1] if once else procs:
-                if p.pid is not None and p.pid not in stopped:
-                    try:
-                        os.kill(p.pid, signal.SIGSTOP)
-                        stopped.add(p.pid)
-                    except ProcessLookupError:
-                        pass
-            if once:
-                return
-        time.sleep(0.002)
-
-
 def _short_hang_limit(monkeypatch: pytest.MonkeyPatch, seconds: float) -> None:
     """A hang limit of ``seconds`` whatever the batches' simulated time, polled every 0.1 s."""
     monkeypatch.setattr(run_module, "_POLL", 0.1)
@@ -251,7 +231,8 @@ def test_a_hung_worker_costs_a_restart_not_the_study(tmp_path, monkeypatch):
     with LocalPool() as pool:
         pool.start(2)
         pool.ready(timeout=120.0)
-        stopper = threading.Thread(target=_stop_workers, args=(pool, stop, out / "episodes"), daemon=True)
+        stopper = threading.Thread(target=_kill_workers, args=(pool, stop, out / "episodes", True, signal.SIGSTOP),
+                                   daemon=True)
         stopper.start()
         with pytest.warns(RuntimeWarning, match=r"finished no batch for 3 s \(a worker hung\)"):
             result = run_study(_small_study(out, 2), progress=False, backend=pool)
@@ -267,7 +248,8 @@ def test_workers_that_keep_hanging_end_the_study_with_a_clear_error(tmp_path, mo
     _short_hang_limit(monkeypatch, 2.0)
     stop = threading.Event()
     with LocalPool() as pool:
-        stopper = threading.Thread(target=_stop_workers, args=(pool, stop, None, False), daemon=True)
+        stopper = threading.Thread(target=_kill_workers, args=(pool, stop, None, False, signal.SIGSTOP),
+                                   daemon=True)
         stopper.start()
         with pytest.warns(RuntimeWarning, match="a worker hung.*restart 1 of at most 1"), \
                 pytest.raises(WorkerLostError, match=r"broke 2 times in a row, the last time hung \(no batch "
