@@ -35,6 +35,7 @@ from sharedenv.control.arbitration.learned import (
     action_size,
     default_limits,
 )
+from sharedenv.envs.seeding import seed_env
 from sharedenv.envs.shared_control import CorrectiveEnv, EvasiveEnv, SharedControlEnv
 from sharedenv.envs.spaces import SeededBox
 from sharedenv.episode_log import EpisodeLog
@@ -174,7 +175,8 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
+        super().reset()
+        seed_env(self, seed)    # Gymnasium's seeding: the same generator, without numpy's seeding machinery
         if options:
             raise ValueError(f"reset: unknown option(s) {sorted(options)}; this env takes none")
         if seed is not None:

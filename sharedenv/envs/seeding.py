@@ -12,6 +12,7 @@ numpy keeps it fixed, as its stream compatibility promise requires). Everything 
 ``SeedSequence(seed)``, built when first asked for; a pickled or copied generator holds the real one.
 
 Seeds 0 ≤ seed < 2**64 take this path; any other value goes to Gymnasium's own function (and its errors).
+The envs' ``reset`` seeds through :func:`seed_env`.
 ``tests/envs/test_seeding.py`` checks the words against ``SeedSequence`` over the whole range and the draws of
 the generators against Gymnasium's.
 """
@@ -25,7 +26,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from numpy.random.bit_generator import ISpawnableSeedSequence
 
-__all__ = ["np_random"]
+__all__ = ["np_random", "seed_env"]
 
 _FAST_LIMIT = 1 << 64
 """Seeds below this fill at most two 32-bit entropy words, the compiled hash's domain."""
@@ -126,3 +127,10 @@ def np_random(seed: int | None = None) -> tuple[np.random.Generator, Any]:
     if type(seed) is int and 0 <= seed < _FAST_LIMIT:
         return np.random.Generator(np.random.PCG64(_SeedWords(seed))), seed
     return seeding.np_random(seed)
+
+
+def seed_env(env: Any, seed: int | None) -> None:
+    """What ``gymnasium.Env.reset(seed=seed)`` does to ``env``'s generator, with :func:`np_random`: a seed sets
+    ``env.np_random`` (a new generator) and ``env.np_random_seed``; None keeps both."""
+    if seed is not None:
+        env._np_random, env._np_random_seed = np_random(seed)

@@ -39,7 +39,7 @@ from sharedenv.control.arbitration.base import (
 )
 from sharedenv.control.nmpc.model import lane_local_state
 from sharedenv.control.nmpc.solver import NmpcSolution, SharedSteeringNMPC
-from sharedenv.envs.seeding import np_random
+from sharedenv.envs.seeding import seed_env
 from sharedenv.envs.spaces import SeededBox
 from sharedenv.episode_log import MODE_CODES, EpisodeLog
 from sharedenv.kpi import KpiConfig, episode_kpis
@@ -267,10 +267,8 @@ class SharedControlEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         if isinstance(seed, bool):      # Gymnasium would take True as seed 1
             raise ValueError(f"reset: seed = {seed!r}: expected an integer ≥ 0 or None")
-        if seed is None:
-            super().reset()
-        else:   # Gymnasium's Env.reset with a seed: the same generator, built without numpy's seeding machinery
-            self._np_random, self._np_random_seed = np_random(seed)
+        super().reset()
+        seed_env(self, seed)    # Gymnasium's seeding: the same generator, without numpy's seeding machinery
         options = dict(options or {})
         arm = options.pop("driver_arm", None)
         if options:

@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sharedenv  # noqa: F401
+from sharedenv.config import ARBITRATION_ENV_IDS
 from sharedenv.envs.seeding import _SeedWords, np_random
 from sharedenv.world.sampling import sample_episode
 
@@ -108,4 +109,18 @@ def test_env_reset_seeds_as_gymnasium(env_id: str) -> None:
         sample_episode(base.scenario_config, ref, ego_length=base.plant_config.vehicle.length)
         assert base.np_random.bit_generator.state == ref.bit_generator.state
     assert len({id(g) for g in seen}) == 3
+    env.close()
+
+
+def test_the_arbitration_env_seeds_as_gymnasium() -> None:
+    """The arbitration env's reset draws (driver, exposure, inner seed) from Gymnasium's generator of the seed."""
+    env = gym.make(ARBITRATION_ENV_IDS["corrective"])
+    for seed in (0, 3, 2**33):
+        _, info = env.reset(seed=seed)
+        ref = seeding.np_random(seed)[0]
+        index, exposure = int(ref.integers(len(env.unwrapped.drivers.names))), int(ref.integers(
+            env.unwrapped.max_exposure + 1))
+        assert (info["driver"], info["exposure"], info["inner_seed"]) == (
+            env.unwrapped.drivers.names[index], exposure, int(ref.integers(2**31 - 1)))
+        assert env.unwrapped.np_random_seed == seed
     env.close()
