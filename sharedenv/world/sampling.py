@@ -115,6 +115,7 @@ _SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeSpec))
 _TUPLE_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeSpec) if str(f.type).startswith("tuple"))
 """The fields of :class:`EpisodeSpec` that hold a tuple of floats."""
 _SCALAR_FIELDS = tuple(name for name in _SPEC_FIELDS if name not in _TUPLE_FIELDS)
+"""The other fields of :class:`EpisodeSpec` (str, bool, int, float)."""
 
 
 def overtake_duration(gap: float, truck_length: float, ego_length: float, v_truck: float,
