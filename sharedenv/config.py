@@ -11,6 +11,7 @@ Paper: Marcano et al., "Validation of critical maneuvers based on shared control
 from __future__ import annotations
 
 import dataclasses
+import functools
 import types
 import typing
 from collections.abc import Mapping
@@ -384,6 +385,13 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     return value
 
 
+@functools.cache
+def _fields_of(cls: type) -> tuple[dict[str, Any], frozenset[str]]:
+    """The dataclass's resolved field types and its init field names (resolving the annotations compiles each
+    one, and a scenario load asks for them about a dozen times)."""
+    return typing.get_type_hints(cls), frozenset(f.name for f in dataclasses.fields(cls) if f.init)
+
+
 def from_mapping(cls: type[T], data: Mapping[str, Any], where: str | None = None) -> T:
     """Build the dataclass ``cls`` from a (nested) mapping, rejecting unknown keys.
 
@@ -396,8 +404,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], where: str | None = None
         ConfigError: an unknown key, a wrong type or an out-of-range value, naming ``where`` and the key.
     """
     prefix = where or cls.__name__  # type: ignore[attr-defined]
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    hints, names = _fields_of(cls)
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"{prefix}: unknown key {unknown[0]!r}; allowed keys: {sorted(names)}")

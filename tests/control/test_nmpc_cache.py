@@ -200,3 +200,50 @@ def test_a_read_only_cache_falls_back_to_casadi(tmp_path, monkeypatch):
 
 def test_kernel_symbol_is_exported(entry):
     assert hasattr(ctypes.CDLL(str(entry[0])), KERNEL_NAME)
+
+
+def _counting_sources(monkeypatch) -> list[int]:
+    """Count :func:`codegen._sources` calls, starting from a process that has generated none."""
+    calls: list[int] = []
+    real = codegen._sources
+    monkeypatch.setattr(codegen, "_KEYS", {})
+
+    def counted(*args):
+        calls.append(1)
+        return real(*args)
+    monkeypatch.setattr(codegen, "_sources", counted)
+    return calls
+
+
+def test_the_sources_are_generated_once_per_problem(entry, tmp_path, monkeypatch):
+    lib, _ = _copy_entry(entry, tmp_path / "c")
+    monkeypatch.setenv("SHAREDENV_CACHE", str(tmp_path / "c"))
+    calls = _counting_sources(monkeypatch)
+    first, again = load_kernel(*ARGS, build=False), load_kernel(*ARGS, build=False)
+    assert not isinstance(first, str) and not isinstance(again, str)
+    assert len(calls) == 1 and first.path == again.path == lib
+    p = codegen._selftest_input(CORRECTIVE_NMPC, codegen._Layout(CORRECTIVE_NMPC.N))
+    np.testing.assert_array_equal(again.answer(p), first.answer(p))
+
+
+def test_an_entry_replaced_after_it_was_loaded_is_checked_again(entry, tmp_path, monkeypatch):
+    """The remembered key skips only the source generation: the entry is verified before every load."""
+    folder = tmp_path / "c"
+    lib, _ = _copy_entry(entry, folder)
+    monkeypatch.setenv("SHAREDENV_CACHE", str(folder))
+    calls = _counting_sources(monkeypatch)
+    assert not isinstance(load_kernel(*ARGS, build=False), str)
+    marker = tmp_path / "constructor-ran"
+    lib.unlink()
+    _planted(folder, lib.name, marker)              # the manifest's digest no longer matches
+    assert load_kernel(*ARGS, build=False) == NO_COMPILER
+    assert not marker.exists() and len(calls) == 2  # the remembered entry failed: sources generated again
+
+
+def test_a_folder_spoiled_after_a_load_is_refused(entry, tmp_path, monkeypatch):
+    folder = tmp_path / "c"
+    _copy_entry(entry, folder)
+    monkeypatch.setenv("SHAREDENV_CACHE", str(folder))
+    assert not isinstance(load_kernel(*ARGS, build=False), str)
+    _writable_by_others(folder)
+    assert "group/world-writable" in load_kernel(*ARGS, build=False)

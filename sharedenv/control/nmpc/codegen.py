@@ -200,40 +200,61 @@ def _build(sources: list[Path], tmp: Path, L: _Layout, cfg: NmpcConfig, vehicle:
     return so.read_bytes(), _sha256(got.tobytes())
 
 
+_KEYS: dict[tuple[NmpcConfig, VehicleParams, SteeringParams], str] = {}
+"""The cache key of every problem this process has generated the sources of (:func:`_sources`: ≈ 11 ms of CasADi
+code generation, most of an env's construction; the key is a function of the problem alone)."""
+
+
+def _load_entry(folder: Path, key: str, L: _Layout, cfg: NmpcConfig) -> _CKernel | str | None:
+    """The cache entry ``key`` verified, loaded and self-tested (module docstring); a reason if it failed its
+    self-test (then removed); None if there is no valid entry (missing or damaged: to be rebuilt)."""
+    lib, manifest = folder / f"sharedenv_nmpc_{key}.so", folder / f"sharedenv_nmpc_{key}.json"
+    answer = _verified_entry(lib, manifest)
+    if answer is None:
+        return None
+    try:
+        kernel = _CKernel(lib, L)
+        got = kernel.answer(_selftest_input(cfg, L))
+    except (OSError, AttributeError):          # not loadable, or an entry point missing: not our kernel
+        got = None
+    if got is not None and _sha256(got.tobytes()) == answer:
+        return kernel
+    for f in (manifest, lib):               # a kernel that fails its self-test is never used again
+        f.unlink(missing_ok=True)
+    return f"the cached NMPC kernel {lib} failed its self-test (removed; rebuilt on the next start)"
+
+
 def load_kernel(cfg: NmpcConfig, vehicle: VehicleParams, steering: SteeringParams, build: bool = True
                 ) -> _CKernel | str:
     """The verified compiled QP build, or the reason it cannot be had (:data:`NO_COMPILER` or a cache problem).
 
     A cached entry is checked before loading and self-tested after (module docstring); a missing or invalid
-    entry is rebuilt when ``build`` and gcc is available.
+    entry is rebuilt when ``build`` and gcc is available. The sources are generated once per problem and process
+    (:data:`_KEYS`); every call checks the folder and the entry again.
     """
     L = _Layout(cfg.N)
     folder = cache_dir()
+    problem = _folder_problem(folder)
+    if problem is not None:
+        return f"the NMPC code cache {folder} {problem}"
+    known = _KEYS.get((cfg, vehicle, steering))
+    found = _load_entry(folder, known, L, cfg) if known is not None else None
+    if found is not None:
+        return found
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         sources, key = _sources(cfg, vehicle, steering, tmp)
-        problem = _folder_problem(folder)
-        if problem is not None:
-            return f"the NMPC code cache {folder} {problem}"
-        lib, manifest = folder / f"sharedenv_nmpc_{key}.so", folder / f"sharedenv_nmpc_{key}.json"
-        answer = _verified_entry(lib, manifest)
-        if answer is not None:
-            try:
-                kernel = _CKernel(lib, L)
-                got = kernel.answer(_selftest_input(cfg, L))
-            except (OSError, AttributeError):          # not loadable, or an entry point missing: not our kernel
-                got = None
-            if got is not None and _sha256(got.tobytes()) == answer:
-                return kernel
-            for f in (manifest, lib):               # a kernel that fails its self-test is never used again
-                f.unlink(missing_ok=True)
-            return f"the cached NMPC kernel {lib} failed its self-test (removed; rebuilt on the next start)"
+        _KEYS[(cfg, vehicle, steering)] = key
+        found = _load_entry(folder, key, L, cfg) if key != known else None
+        if found is not None:
+            return found
         if not build or shutil.which("gcc") is None:
             return NO_COMPILER
         built = _build(sources, tmp, L, cfg, vehicle, steering)
         if isinstance(built, str):
             return built
         data, answer = built
+        lib, manifest = folder / f"sharedenv_nmpc_{key}.so", folder / f"sharedenv_nmpc_{key}.json"
         try:
             write_atomic(lib, data)
             write_atomic(manifest, f'{{"sha256": "{_sha256(data)}", "selftest_sha256": "{answer}"}}\n')
