@@ -404,7 +404,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], where: str | None = None
         ConfigError: an unknown key, a wrong type or an out-of-range value, naming ``where`` and the key.
     """
     prefix = where or cls.__name__  # type: ignore[attr-defined]
-    hints, names = _fields_of(cls)
+    hints, names = _fields_of(cls)  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"{prefix}: unknown key {unknown[0]!r}; allowed keys: {sorted(names)}")
