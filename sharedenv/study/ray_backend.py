@@ -6,7 +6,11 @@ overhead) becomes one task declared with ``ray.remote(max_retries=..., retry_exc
 whose worker dies (killed, out of memory, node lost) or that raises is re-run, up to ``max_retries`` times.
 A batch is a pure function of its inputs, so a retried task returns the very same results, and the main
 process (the only one that writes files) stores each result atomically as it arrives; an interrupted study
-resumes from the stored episodes (:func:`sharedenv.study.run.run_study`).
+resumes from the stored episodes (:func:`sharedenv.study.run.run_study`). A worker that hangs (alive, its task
+never ends) is not a failure Ray sees: when the study has finished no batch for the local pool's hang limit
+(:func:`sharedenv.study.run.hang_limit`), the pending tasks are cancelled with ``force=True`` (which kills the
+workers running them) and submitted again, with a ``RuntimeWarning``; after the local pool's number of restarts
+in a row without a finished batch, :class:`sharedenv.study.run.WorkerLostError` names the episodes left.
 
 Where the tasks run:
 
@@ -25,12 +29,15 @@ import contextlib
 import shutil
 import socket
 import tempfile
+import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from sharedenv.study import run as _run  # the hang limit and its constants, read at call time
 from sharedenv.study.digest import code_digest
 from sharedenv.study.jobs import Batch, EpisodeResult, StudyConfigError
-from sharedenv.study.run import Backend, LocalPool, default_batch_size, local_batch_size, run_batch
+from sharedenv.study.run import Backend, LocalPool, WorkerLostError, default_batch_size, local_batch_size, run_batch
 
 __all__ = ["RayBackend", "RayAddressError", "default_batch_size", "select_backend"]
 
@@ -161,6 +168,8 @@ class RayBackend:
         Raises:
             RuntimeError: a worker runs other simulation code than this process.
             ray.exceptions.RayError: a task failed after all retries.
+            WorkerLostError: no batch finished for the hang limit, again after each of the restarts (module
+                docstring).
         """
         if not batches:
             return
@@ -168,20 +177,56 @@ class RayBackend:
 
         self.start(workers)
         mine = code_digest()
-        pending = [self._task.remote(self.task, b) for b in batches]
+        limit = _run.hang_limit(max(map(_run.simulated_time, batches)))
+        pending = {self._task.remote(self.task, b): i for i, b in enumerate(batches)}
+        restarts, progress = 0, time.monotonic()
         try:
             while pending:
-                done, pending = ray.wait(pending, num_returns=1)
+                done, _ = ray.wait(list(pending), num_returns=1, timeout=_run.POLL)
+                if not done:
+                    if time.monotonic() - progress > limit:
+                        restarts += 1
+                        pending = self._restart(pending, batches, restarts, limit)
+                        progress = time.monotonic()
+                    continue
                 digest, results = ray.get(done[0])
+                del pending[done[0]]
                 if digest != mine:
                     raise RuntimeError(f"a Ray worker runs other sharedenv simulation code (code digest "
                                        f"{digest[:12]}, this process {mine[:12]}): install the same "
                                        "sharedenv on every node, and do not edit the sources while a "
                                        "study runs")
+                restarts, progress = 0, time.monotonic()
                 yield results
         finally:
             for ref in pending:
                 ray.cancel(ref)
+
+    def _restart(self, pending: dict[Any, int], batches: Sequence[Batch], restarts: int, limit: float
+                 ) -> dict[Any, int]:
+        """No batch finished for ``limit`` s: cancel the pending tasks by force (their workers are killed) and
+        submit their batches again; raise :class:`WorkerLostError` after too many restarts in a row."""
+        import ray
+
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        left = [batches[i] for i in sorted(pending.values())]
+        if restarts > _run.RESTARTS:
+            raise WorkerLostError(_hung_message(left, restarts, limit))
+        warnings.warn(f"sharedenv: the Ray cluster finished no batch for {limit:.0f} s (a worker hung, or no CPU "
+                      f"is free for the tasks): {len(left)} batch(es) cancelled and submitted again (restart "
+                      f"{restarts} of at most {_run.RESTARTS} in a row)", RuntimeWarning, stacklevel=3)
+        return {self._task.remote(self.task, batches[i]): i for i in sorted(pending.values())}
+
+
+def _hung_message(batches: Sequence[Batch], restarts: int, limit: float) -> str:
+    """The :class:`WorkerLostError` text of a Ray study whose tasks kept hanging."""
+    jobs = [j for b in batches for j in b.jobs]
+    named = ", ".join(j.stem for j in jobs[:4])
+    more = f" and {len(jobs) - 4} more" if len(jobs) > 4 else ""
+    return (f"the Ray cluster finished no batch for {limit:.0f} s, {restarts} times in a row (hung workers, or no "
+            f"CPU free for the tasks), while running {len(jobs)} episode(s): {named}{more}; the finished "
+            "episodes are stored, a rerun resumes")
 
 
 @contextlib.contextmanager

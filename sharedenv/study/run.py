@@ -68,7 +68,7 @@ if TYPE_CHECKING:   # the report (statistics, scipy) is imported where it is use
     from sharedenv.study.report import EpisodeRecord
 
 __all__ = ["StudyResult", "Backend", "LocalPool", "WorkerLostError", "run_episode", "run_batch", "local_backend",
-           "run_study", "kpi_table", "default_batch_size", "local_batch_size"]
+           "run_study", "kpi_table", "default_batch_size", "local_batch_size", "hang_limit", "simulated_time"]
 
 
 _ENV_CACHE: dict[tuple[str, str, str, str], Any] = {}
@@ -216,7 +216,7 @@ class LocalPool:
         self._progress = time.monotonic()
         """When a batch last finished, batches were last submitted or the pool was created (monotonic) [s]."""
         self._longest = 0.0
-        """The most simulated time of any batch submitted to this pool [s] (:func:`_simulated`)."""
+        """The most simulated time of any batch submitted to this pool [s] (:func:`simulated_time`)."""
         self._hung: tuple[ProcessPoolExecutor | None, float] = (None, 0.0)
         """The executor last broken up as hung, and the limit it exceeded [s]."""
 
@@ -264,7 +264,7 @@ class LocalPool:
         batch not yet yielded is then run again on a new pool, with a ``RuntimeWarning`` (a batch is a pure
         function of its jobs, so the results are the same). So does a worker that hangs (alive, but its batch
         never ends: stopped, deadlocked, an endless loop): when no batch of the busy pool has finished for
-        :func:`_hang_limit` s, its workers are killed and the pool restarts. After :data:`_RESTARTS` restarts in
+        :func:`hang_limit` s, its workers are killed and the pool restarts. After :data:`RESTARTS` restarts in
         a row with no batch finishing in between, :class:`WorkerLostError` names the batches left."""
         if workers <= 1 or (len(batches) <= 1 and self._pool is None):
             for b in batches:
@@ -272,7 +272,7 @@ class LocalPool:
             return
         todo = dict(enumerate(batches))
         restarts = 0
-        self._longest = max([self._longest, *map(_simulated, batches)])
+        self._longest = max([self._longest, *map(simulated_time, batches)])
         while todo:
             pool = self._executor(workers)
             futures: dict[Future[list[EpisodeResult]], int] = {}
@@ -289,10 +289,10 @@ class LocalPool:
             dead_since: float | None = None
             try:
                 while pending:
-                    done, pending = wait(pending, timeout=_POLL, return_when=FIRST_COMPLETED)
+                    done, pending = wait(pending, timeout=POLL, return_when=FIRST_COMPLETED)
                     if not done:
                         dead_since = _watch(pool, dead_since)
-                        limit = _hang_limit(self._longest)
+                        limit = hang_limit(self._longest)
                         if self._hung[0] is not pool and time.monotonic() - self._progress > limit:
                             self._hung = (pool, limit)      # every batch then ends with BrokenProcessPool
                             _break_up(pool)
@@ -313,14 +313,14 @@ class LocalPool:
                 hung = self._hung[1] if self._hung[0] is pool else None   # the limit a hung pool exceeded [s]
                 replaced = self._discard(pool)
                 restarts += 1
-                if restarts > _RESTARTS:
+                if restarts > RESTARTS:
                     raise WorkerLostError(_lost_message([batches[i] for i in todo], restarts, hung)) from lost
                 if replaced:            # one warning per broken pool, however many sweep rows shared it
                     what = ("a worker of the local pool died" if hung is None else
                             f"the local pool finished no batch for {hung:.0f} s (a worker hung): its workers were "
                             "stopped")
                     warnings.warn(f"sharedenv: {what}; {len(todo)} batch(es) run again on a new pool (restart "
-                                  f"{restarts} of at most {_RESTARTS} in a row)", RuntimeWarning, stacklevel=2)
+                                  f"{restarts} of at most {RESTARTS} in a row)", RuntimeWarning, stacklevel=2)
 
     def _note_progress(self, _: Future[list[EpisodeResult]]) -> None:
         """A batch of the pool finished (run by the executor's thread as it happens, whoever waits for it)."""
@@ -358,11 +358,13 @@ class LocalPool:
         self.close()
 
 
-_RESTARTS = 2
-"""Restarts of a broken local pool in a row (no batch finishing in between) before :class:`WorkerLostError`."""
+RESTARTS = 2
+"""Restarts of a broken local pool (or of a hung Ray study's tasks, :mod:`sharedenv.study.ray_backend`) in a row, no
+batch finishing in between, before :class:`WorkerLostError`."""
 
-_POLL = 1.0
-"""How often a waiting :meth:`LocalPool.__call__` looks for a dead worker the executor missed [s]."""
+POLL = 1.0
+"""How often a waiting :meth:`LocalPool.__call__` looks for a dead worker the executor missed, and a waiting backend
+(local or Ray) checks the hang limit [s]."""
 
 _STALL = 5.0
 """How long a dead worker may go unnoticed by the executor before the pool is broken up by force [s]."""
@@ -376,12 +378,12 @@ _HANG_RATE = 1.0
 machines measured (benchmarks/README.md), so a worker slower than real time is stuck."""
 
 
-def _simulated(batch: Batch) -> float:
+def simulated_time(batch: Batch) -> float:
     """The most simulated time a batch's episodes can take (each at most its scenario's duration) [s]."""
     return len(batch.jobs) * batch.scenario.duration
 
 
-def _hang_limit(longest: float) -> float:
+def hang_limit(longest: float) -> float:
     """How long a busy pool may go without a finished batch before it counts as hung [s]: :data:`_HANG_MIN` plus
     twice the longest batch (``longest``, simulated s) at :data:`_HANG_RATE`. Without a hang some worker is always
     running a batch, so one finishes at least once per longest batch's run time."""
@@ -429,7 +431,7 @@ def _break_up(pool: ProcessPoolExecutor) -> None:
 
 class WorkerLostError(RuntimeError):
     """The local pool's workers kept dying (or hanging) while running a study's batches
-    (:meth:`LocalPool.__call__`)."""
+    (:meth:`LocalPool.__call__`), or a Ray study's tasks kept hanging (:mod:`sharedenv.study.ray_backend`)."""
 
 
 def _lost_message(batches: Sequence[Batch], restarts: int, hung: float | None = None) -> str:

@@ -164,7 +164,7 @@ def test_a_worker_killed_while_sending_its_result_does_not_hang_the_study(tmp_pa
     for the rest of the message, the other worker for the pipe's lock. Simulated exactly: this test takes the
     result pipe's lock, writes the header of a 1 MB message and kills a worker. The pool's watchdog breaks it up
     after ``_STALL`` s, and the study completes with the one-worker study's bytes."""
-    monkeypatch.setattr(run_module, "_POLL", 0.1)
+    monkeypatch.setattr(run_module, "POLL", 0.1)
     monkeypatch.setattr(run_module, "_STALL", 0.5)
     reference = run_study(_small_study(tmp_path / "one", 1), progress=False)
     out = tmp_path / "two"
@@ -187,7 +187,7 @@ def test_a_worker_killed_while_sending_its_result_does_not_hang_the_study(tmp_pa
 
 
 def test_workers_that_keep_dying_end_the_study_with_a_clear_error(tmp_path, monkeypatch):
-    monkeypatch.setattr(run_module, "_RESTARTS", 1)
+    monkeypatch.setattr(run_module, "RESTARTS", 1)
     stop = threading.Event()
     with LocalPool() as pool:
         killer = threading.Thread(target=_kill_workers, args=(pool, stop, None, False), daemon=True)
@@ -202,7 +202,7 @@ def test_workers_that_keep_dying_end_the_study_with_a_clear_error(tmp_path, monk
 
 def _short_hang_limit(monkeypatch: pytest.MonkeyPatch, seconds: float) -> None:
     """A hang limit of ``seconds`` whatever the batches' simulated time, polled every 0.1 s."""
-    monkeypatch.setattr(run_module, "_POLL", 0.1)
+    monkeypatch.setattr(run_module, "POLL", 0.1)
     monkeypatch.setattr(run_module, "_HANG_MIN", seconds)
     monkeypatch.setattr(run_module, "_HANG_RATE", 1e12)
 
@@ -210,13 +210,13 @@ def _short_hang_limit(monkeypatch: pytest.MonkeyPatch, seconds: float) -> None:
 def test_the_hang_limit_scales_with_the_longest_batch():
     """120 s plus twice the longest batch's simulated time at real time: a batch of 4 episodes of 40 s, which runs
     in ≈ 2 s, may take 440 s; one of 4 one-hour episodes 8 h."""
-    assert run_module._hang_limit(0.0) == 120.0
-    assert run_module._hang_limit(4 * 40.0) == 440.0
-    assert run_module._hang_limit(4 * 3600.0) == 120.0 + 8 * 3600.0
+    assert run_module.hang_limit(0.0) == 120.0
+    assert run_module.hang_limit(4 * 40.0) == 440.0
+    assert run_module.hang_limit(4 * 3600.0) == 120.0 + 8 * 3600.0
     config = _small_study(Path("unused"), 2)
     batch = run_module.Batch(config.use_case, config.scenario_config(), config.action_mode,
                              tuple(make_jobs(config)[:3]), config.kpi_config())
-    assert run_module._simulated(batch) == 3 * 6.0
+    assert run_module.simulated_time(batch) == 3 * 6.0
 
 
 @pytest.mark.slow
@@ -244,7 +244,7 @@ def test_a_hung_worker_costs_a_restart_not_the_study(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_workers_that_keep_hanging_end_the_study_with_a_clear_error(tmp_path, monkeypatch):
-    monkeypatch.setattr(run_module, "_RESTARTS", 1)
+    monkeypatch.setattr(run_module, "RESTARTS", 1)
     _short_hang_limit(monkeypatch, 2.0)
     stop = threading.Event()
     with LocalPool() as pool:
@@ -267,7 +267,7 @@ def test_an_idle_pool_is_not_taken_for_a_hung_one(tmp_path):
 
     with LocalPool() as pool:
         run_study(_small_study(tmp_path / "a", 2), progress=False, backend=pool)
-        pool._progress -= 10 * run_module._hang_limit(pool._longest)
+        pool._progress -= 10 * run_module.hang_limit(pool._longest)
         with warnings.catch_warnings():
             warnings.simplefilter("error", RuntimeWarning)
             result = run_study(_small_study(tmp_path / "b", 2), progress=False, backend=pool)

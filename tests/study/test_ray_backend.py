@@ -164,3 +164,58 @@ def test_select_backend_local_starts_no_ray_and_rejects_unknown_names():
         pass
     with pytest.raises(TypeError, match="task"):
         RayBackend(task="run_batch")
+
+
+def stopping_run_batch(batch: Batch, fault_dir: str, always: bool = False) -> list[EpisodeResult]:
+    """run_batch whose worker stops itself (SIGSTOP: alive, its task never ends): on the first attempt of the batch
+    whose first episode is named in ``fault_dir/stop-here``, or on every attempt of every batch (``always``)."""
+    import signal
+
+    marker = Path(fault_dir) / f"{batch.jobs[0].stem.replace('/', '__')}.stop"
+    if always or (not marker.exists() and (Path(fault_dir) / "stop-here").read_text() == batch.jobs[0].stem):
+        marker.touch()
+        os.kill(os.getpid(), signal.SIGSTOP)
+    return run_batch(batch)
+
+
+def _short_hang_limit(monkeypatch: pytest.MonkeyPatch, seconds: float) -> None:
+    """A hang limit of ``seconds`` whatever the batches' simulated time, polled every 0.1 s."""
+    from sharedenv.study import run as run_module
+
+    monkeypatch.setattr(run_module, "POLL", 0.1)
+    monkeypatch.setattr(run_module, "_HANG_MIN", seconds)
+    monkeypatch.setattr(run_module, "_HANG_RATE", 1e12)
+
+
+def test_a_hung_ray_worker_costs_a_restart_not_the_study(ray_instance, reference, tmp_path, monkeypatch):
+    """The first batch's worker stops; the other batch finishes; after the hang limit the stuck task is cancelled
+    by force (its worker killed) and submitted again, and the study gives the local bytes."""
+    from sharedenv.study.jobs import make_jobs
+
+    _short_hang_limit(monkeypatch, 3.0)
+    marks = tmp_path / "faults"
+    marks.mkdir()
+    config = small(tmp_path / "ray", workers=2)
+    (marks / "stop-here").write_text(make_jobs(config)[0].stem)
+    backend = RayBackend(task=functools.partial(stopping_run_batch, fault_dir=str(marks)))
+    with pytest.warns(RuntimeWarning, match=r"Ray cluster finished no batch for 3 s .* 1 batch\(es\) cancelled "
+                                            r"and submitted again \(restart 1 of at most 2"):
+        result = run_study(config, progress=False, backend=backend, batch_size=2)
+    assert len(list(marks.glob("*.stop"))) == 1
+    assert result.episodes_run == 4
+    _same(tmp_path / "ray", reference)
+
+
+def test_ray_tasks_that_keep_hanging_end_the_study_with_a_clear_error(ray_instance, tmp_path, monkeypatch):
+    from sharedenv.study import run as run_module
+    from sharedenv.study.run import WorkerLostError
+
+    monkeypatch.setattr(run_module, "RESTARTS", 1)
+    _short_hang_limit(monkeypatch, 2.0)
+    marks = tmp_path / "faults"
+    marks.mkdir()
+    backend = RayBackend(task=functools.partial(stopping_run_batch, fault_dir=str(marks), always=True))
+    with pytest.warns(RuntimeWarning, match="restart 1 of at most 1"), \
+            pytest.raises(WorkerLostError, match=r"finished no batch for 2 s, 2 times in a row .* 4 episode\(s\): "):
+        run_study(small(tmp_path / "ray", workers=2), progress=False, backend=backend, batch_size=2)
+    assert not (tmp_path / "ray" / "kpis.json").exists()
