@@ -1,6 +1,7 @@
 """The native vector env against single envs, in one process and one run (ratios; never asserted in tests).
 
-    .venv/bin/python benchmarks/bench_vector.py [--steps 200] [--repeats 3] [--n 16] [--train-steps 0] [--json]
+    .venv/bin/python benchmarks/bench_vector.py [--steps 200] [--repeats 3] [--n 16] [--train-steps 0]
+        [--train-repeats 1] [--json]
 
 Cases (passive driver, action 0; autoreset included): ``sharedenv.make_vec(id, n)`` with seeds 0..n-1 for
 ``--steps`` batched steps, against the same n episodes in n single envs (``gym.make``, one ``step`` per call, one
@@ -8,7 +9,9 @@ env after another), so both sides simulate the same situations; steps/s counts e
 second of this process (``time.process_time``), so other jobs on the machine do not enter the ratio.
 ``--train-steps K`` also times ``sharedenv train corrective --timesteps K`` with ``--n-envs 2`` (SubprocVecEnv)
 and with ``--n-envs n --vec native``: the wall times the command prints (the imitation pre-training, the RL
-part ``model.learn``, both together) and the whole command.
+part ``model.learn``, both together) and the whole command; ``--train-repeats K`` alternates K runs of each and
+reports the medians beside each pair's ratio (the subprocess run's time varies with how its processes share the
+cores).
 """
 
 from __future__ import annotations
@@ -81,6 +84,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--repeats", type=int, default=3, help="interleaved runs (default 3)")
     p.add_argument("--n", type=int, default=16, help="envs of the vector env (default 16)")
     p.add_argument("--train-steps", type=int, default=0, help="also time sharedenv train (0 = skip)")
+    p.add_argument("--train-repeats", type=int, default=1, help="alternated training runs of each kind (default 1)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     cal = calibration_line()
@@ -108,14 +112,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         result["cases"][key] = {"wall": wall, "cpu": cpu, "ratio_per_core": cpu / single}
         print(f"{key:40s} {wall:13,.0f} {cpu:18,.0f} {cpu / single:14.2f}x")
     if args.train_steps:
-        sub = _train(args.train_steps, ["--n-envs", "2"])
-        nat = _train(args.train_steps, ["--n-envs", str(args.n), "--vec", "native"])
-        result["train"] = {"subproc_2": sub, f"native_{args.n}": nat,
+        runs: dict[str, list[dict[str, float]]] = {"subproc_2": [], f"native_{args.n}": []}
+        for _ in range(args.train_repeats):                 # alternated: both see the same machine state
+            runs["subproc_2"].append(_train(args.train_steps, ["--n-envs", "2"]))
+            runs[f"native_{args.n}"].append(_train(args.train_steps, ["--n-envs", str(args.n), "--vec", "native"]))
+        sub, nat = ({k: statistics.median(r[k] for r in rs) for k in rs[0]} for rs in runs.values())
+        result["train"] = {"subproc_2": sub, f"native_{args.n}": nat, "runs": runs,
                            **{f"speedup_{k}": sub[k] / nat[k] for k in sub if nat[k] > 0}}
-        print(f"train {args.train_steps} steps, wall s (--n-envs 2 subproc | --n-envs {args.n} --vec native | ratio):")
+        print(f"train {args.train_steps} steps, wall s, median of {args.train_repeats} alternated run(s) "
+              f"(--n-envs 2 subproc | --n-envs {args.n} --vec native | ratio | per-run ratios):")
         for k in sub:
             ratio = f"{sub[k] / nat[k]:.2f}x" if nat[k] > 0 else "-"
-            print(f"  {k:10s} {sub[k]:8.1f} {nat[k]:8.1f} {ratio:>8s}")
+            each = ", ".join(f"{a[k] / b[k]:.2f}x" for a, b in zip(*runs.values(), strict=True) if b[k] > 0)
+            print(f"  {k:10s} {sub[k]:8.1f} {nat[k]:8.1f} {ratio:>8s}   {each}")
     if args.json:
         print(json.dumps(result, indent=2))
     return result
