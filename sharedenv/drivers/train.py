@@ -288,7 +288,8 @@ def _native_vec_env(config: TrainConfig, scenario: ScenarioConfig) -> Any:
     """The training envs as ONE native vector env (sharedenv.envs.vector, batched NMPC and plant) behind SB3's
     VecEnv API, with the reaction delay and the scaling of :func:`make_env` applied per env."""
     from sharedenv.drivers.wrappers import ObservationDelay, delay_steps
-    from sharedenv.envs.vector import SB3VecEnv, make_vec
+    from sharedenv.envs.sb3_vec import SB3VecEnv
+    from sharedenv.envs.vector import make_vec
 
     venv = make_vec(ENV_IDS[config.use_case], config.n_envs, autoreset_mode="SameStep",
                     arbitration=config.arbitration, action_mode=config.action_mode, scenario=scenario,

@@ -14,13 +14,13 @@ that ended it; ``infos["final_obs"]`` / ``infos["final_info"]`` hold the last ob
 ``DISABLED`` (reset with ``reset(options={"reset_mask": ...})``). A registered ``max_episode_steps`` truncates as
 gymnasium's TimeLimit would.
 
-:class:`SB3VecEnv` adapts it to stable-baselines3's ``VecEnv`` (auto-reset in the same step,
-``infos[i]["terminal_observation"]``, ``"TimeLimit.truncated"`` and Monitor's ``infos[i]["episode"]``).
+:class:`sharedenv.envs.sb3_vec.SB3VecEnv` (also importable from here) adapts it to stable-baselines3's ``VecEnv``
+(auto-reset in the same step, ``infos[i]["terminal_observation"]``, ``"TimeLimit.truncated"`` and Monitor's
+``infos[i]["episode"]``); this module imports neither stable-baselines3 nor torch.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -33,14 +33,14 @@ from sharedenv.control.nmpc.solver import solve_many
 from sharedenv.envs.shared_control import CorrectiveEnv, EvasiveEnv, SharedControlEnv
 from sharedenv.physics.steering import ExecutionLoopBatch
 
-__all__ = ["SharedControlVectorEnv", "SB3VecEnv", "make_vec", "ObservationHook"]
+__all__ = ["SharedControlVectorEnv", "make_vec", "ObservationHook"]
 
 _ENV_CLASSES: dict[str, type[SharedControlEnv]] = {ENV_IDS["corrective"]: CorrectiveEnv,
                                                    ENV_IDS["evasive"]: EvasiveEnv}
 
 ObservationHook = Callable[[int, np.ndarray, bool], np.ndarray]
 """``hook(i, obs, reset)`` -> the observation env i's agent sees (``reset``: the first of an episode), e.g. a
-reaction-time delay line and a scaling per env; applied by :class:`SB3VecEnv`."""
+reaction-time delay line and a scaling per env; applied by :class:`sharedenv.envs.sb3_vec.SB3VecEnv`."""
 
 
 class SharedControlVectorEnv(SyncVectorEnv):
@@ -211,85 +211,11 @@ def evasive_vector_entry_point(num_envs: int, **kwargs: Any) -> SharedControlVec
     return SharedControlVectorEnv(ENV_IDS["evasive"], num_envs, **kwargs)
 
 
-try:
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv as _SB3VecEnv
-except ImportError:  # stable-baselines3 is an optional extra
-    _SB3VecEnv = object  # type: ignore[misc,assignment]
+def __getattr__(name: str) -> Any:
+    """``SB3VecEnv`` lives in :mod:`sharedenv.envs.sb3_vec` (importing it imports stable-baselines3 and torch, which
+    a Gymnasium user of the vector env does not need); it is still found here, on first use."""
+    if name == "SB3VecEnv":
+        from sharedenv.envs.sb3_vec import SB3VecEnv
 
-
-class SB3VecEnv(_SB3VecEnv):  # type: ignore[misc,valid-type]
-    """A :class:`SharedControlVectorEnv` as a stable-baselines3 ``VecEnv`` (SAME_STEP autoreset).
-
-    ``infos[i]`` is env i's info; at an episode's end it also holds ``terminal_observation``,
-    ``TimeLimit.truncated`` and ``episode`` = {"r": return, "l": length, "t": wall time since start [s]} as
-    SB3's Monitor writes it. ``observation_hook`` (see :data:`ObservationHook`) maps each env's observation,
-    e.g. to a delayed and scaled percept, with ``observation_space`` its space.
-    """
-
-    def __init__(self, venv: SharedControlVectorEnv, observation_hook: ObservationHook | None = None,
-                 observation_space: gym.spaces.Space[Any] | None = None) -> None:
-        if _SB3VecEnv is object:
-            raise ImportError("SB3VecEnv needs stable-baselines3 (pip install 'sharedenv[rl]')")
-        if venv.autoreset_mode != AutoresetMode.SAME_STEP:
-            raise ValueError("SB3VecEnv: the vector env needs autoreset_mode SAME_STEP")
-        self.venv = venv
-        self._hook = observation_hook
-        super().__init__(venv.num_envs, observation_space or venv.single_observation_space,
-                         venv.single_action_space)
-        self._actions: np.ndarray | None = None
-        self._returns = np.zeros(venv.num_envs)
-        self._lengths = np.zeros(venv.num_envs, dtype=np.int64)
-        self._t0 = time.time()
-
-    def _see(self, i: int, obs: np.ndarray, reset: bool) -> np.ndarray:
-        return obs if self._hook is None else self._hook(i, obs, reset)
-
-    def reset(self) -> np.ndarray:
-        obs, infos = self.venv.reset(seed=list(self._seeds))
-        self._reset_seeds()
-        self._reset_options()
-        self._returns[:] = 0.0
-        self._lengths[:] = 0
-        self.reset_infos = [{k: infos[k][i] for k in infos if not k.startswith("_")} for i in range(self.num_envs)]
-        return np.stack([self._see(i, obs[i], True) for i in range(self.num_envs)])
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = actions
-
-    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
-        results, resets, finals = self.venv._step_all(self._actions)
-        obs, rewards, terms, truncs, infos = results
-        self._returns += rewards
-        self._lengths += 1
-        seen = []
-        for i in range(self.num_envs):
-            final = finals[i]
-            if final is not None:
-                info = dict(final[1])
-                info["terminal_observation"] = self._see(i, final[0], False)
-                info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
-                info["episode"] = {"r": round(float(self._returns[i]), 6), "l": int(self._lengths[i]),
-                                   "t": round(time.time() - self._t0, 6)}
-                infos[i] = info
-                self._returns[i] = 0.0
-                self._lengths[i] = 0
-            seen.append(self._see(i, obs[i], i in resets))
-        return np.stack(seen), rewards.astype(np.float32), terms | truncs, infos
-
-    def close(self) -> None:
-        self.venv.close()
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        return [getattr(self.venv.base_envs[i], attr_name) for i in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        for i in self._get_indices(indices):
-            setattr(self.venv.base_envs[i], attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
-                   ) -> list[Any]:
-        return [getattr(self.venv.base_envs[i], method_name)(*method_args, **method_kwargs)
-                for i in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
+        return SB3VecEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -11,7 +11,8 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import sharedenv
 from sharedenv.config import ENV_IDS
-from sharedenv.envs.vector import SB3VecEnv, SharedControlVectorEnv
+from sharedenv.envs.sb3_vec import SB3VecEnv
+from sharedenv.envs.vector import SharedControlVectorEnv
 
 SHORT = {"duration": 3.0}     # 60 steps: the runs below cross two or three autoresets
 
@@ -131,3 +132,22 @@ def test_sb3_adapter_matches_dummy_vec_env() -> None:
             assert a["e_y"] == b["e_y"] and a["torque_mpc"] == b["torque_mpc"]
     assert episodes >= 4
     assert native.get_attr("use_case") == ["corrective", "corrective"]
+
+
+def test_the_vector_env_imports_no_torch():
+    """A Gymnasium user of the vector env (make_vec, gym.make_vec) does not pay stable-baselines3's and torch's
+    imports; the SB3 adapter is still found under its documented name."""
+    import subprocess
+    import sys
+
+    code = ("import sys, gymnasium as gym, sharedenv\n"
+            "v = sharedenv.make_vec('sharedenv/Evasive-v1', 2)\n"
+            "w = gym.make_vec('sharedenv/Corrective-v1', num_envs=2, vectorization_mode='vector_entry_point')\n"
+            "v.reset(seed=[0, 1]); w.reset(seed=[0, 1])\n"
+            "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    import sharedenv.envs.vector as vector
+    assert vector.SB3VecEnv is SB3VecEnv
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        vector.nothing  # noqa: B018
