@@ -69,6 +69,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--reward", type=Path, default=None, metavar="TOML",
                    help="TOML of ArbitrationReward weights (default: the documented defaults)")
     p.add_argument("--out", type=Path, default=None, metavar="STEM", help="output stem (default <use_case>-ppo)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_run)
 
 
@@ -105,7 +106,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.reward is not None:
         parts += ["--reward", str(args.reward)]
     parts += ["--out", str(out)]
-    record = train_arbitration(config, out, command=" ".join(shlex.quote(p) for p in parts))
+    record = train_arbitration(config, out, command=" ".join(shlex.quote(p) for p in parts),
+                               progress=not args.no_progress)
     ev = record["evaluation"]
     print(f"saved {Path(out).with_suffix('.json')} and .pt: {record['train_cpu_seconds']} s CPU "
           f"(initialisation {record['init_cpu_seconds']} s, PPO {args.timesteps} steps {record['ppo_cpu_seconds']} "

@@ -49,7 +49,8 @@ index appended; torch through ``torch.manual_seed``): two runs with one seed giv
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -59,7 +60,7 @@ from sharedenv.drivers.wrappers import OBS_SCALE, ObservationDelay, delay_steps
 from sharedenv.validation import ConfigError, check_fields, ranged
 
 __all__ = ["ADAM_FOREACH", "ImitationParams", "Demonstrations", "LeanPolicy", "collect", "action_weights", "clone",
-           "fit_value", "pretrain"]
+           "fit_value", "pretrain", "progress_bar"]
 
 ADAM_FOREACH: dict[str, Any] = {"foreach": True}
 """Adam keyword arguments of every optimizer of the training code (cloning, value fit, PPO, SAC): the
@@ -148,7 +149,8 @@ def _discounted(rewards: Sequence[float], gamma: float) -> np.ndarray:
 
 def collect(env: Any, drivers: Sequence[DriverParams], episodes: int, reaction_time: float, seed: int,
             round_: int = 0, learner: Any = None, gamma: float = 0.99, stream: int = 0,
-            undelayed: tuple[int, ...] = (), lanes: Sequence[Any] = ()) -> Demonstrations:
+            undelayed: tuple[int, ...] = (), lanes: Sequence[Any] = (),
+            on_episode: Callable[[], Any] | None = None) -> Demonstrations:
     """One round of labelled episodes on ``env`` (a raw sharedenv env, not wrapped).
 
     ``learner`` None: the scripted drivers drive (demonstrations). Otherwise ``learner.predict(percept)``
@@ -162,14 +164,20 @@ def collect(env: Any, drivers: Sequence[DriverParams], episodes: int, reaction_t
     the learner is asked once per step for all of them. The episodes, their seeds and their order in the result
     are those of the one-env run; only the learner's batched forward pass may round differently (≈ 1e-6) from
     its one-row passes, so the learner's trajectories are not bit-identical to the one-env run's.
+
+    ``on_episode()`` is called as each episode ends (a progress bar's tick).
     """
     jobs = [(di, ep) for di in range(len(drivers)) for ep in range(episodes)]
     envs = [env, *lanes]
+    tick = on_episode or _nothing
     if learner is not None and len(envs) > 1 and hasattr(learner, "predict_batch"):
-        runs = _lock_step(envs, jobs, drivers, reaction_time, seed, round_, learner, stream, undelayed)
+        runs = _lock_step(envs, jobs, drivers, reaction_time, seed, round_, learner, stream, undelayed, tick)
     else:
-        runs = [_run_episode(_Episode(env, drivers[di], reaction_time, _episode_seed(seed, round_, di, ep, stream),
-                                      undelayed), learner) for di, ep in jobs]
+        runs = []
+        for di, ep in jobs:
+            runs.append(_run_episode(_Episode(env, drivers[di], reaction_time,
+                                              _episode_seed(seed, round_, di, ep, stream), undelayed), learner))
+            tick()
     data = Demonstrations()
     for seen, labels, rewards in runs:
         data.obs.append(np.asarray(seen, np.float32))
@@ -226,7 +234,8 @@ def _run_episode(episode: _Episode, learner: Any) -> tuple[list[np.ndarray], lis
 
 def _lock_step(envs: Sequence[Any], jobs: list[tuple[int, int]], drivers: Sequence[DriverParams],
                reaction_time: float, seed: int, round_: int, learner: Any, stream: int,
-               undelayed: tuple[int, ...]) -> list[tuple[list[np.ndarray], list[np.ndarray], list[float]]]:
+               undelayed: tuple[int, ...], tick: Callable[[], Any]
+               ) -> list[tuple[list[np.ndarray], list[np.ndarray], list[float]]]:
     """The learner's episodes ``jobs`` (driver, episode) on all ``envs`` at once (see :func:`collect`)."""
     pending = iter(range(len(jobs)))
     done: dict[int, tuple[list[np.ndarray], list[np.ndarray], list[float]]] = {}
@@ -249,6 +258,7 @@ def _lock_step(envs: Sequence[Any], jobs: list[tuple[int, int]], drivers: Sequen
                 still.append((j, episode))
                 continue
             done[j] = episode.records()
+            tick()
             nxt = start(episode.env)
             if nxt is not None:
                 still.append(nxt)
@@ -274,9 +284,14 @@ def _batches(n: int, batch_size: int, generator: Any) -> Any:
     return (order[i:i + batch_size] for i in range(0, n, batch_size))
 
 
-def _minimise(opt: Any, loss_of: Any, n: int, epochs: int, batch_size: int, generator: Any) -> float:
+def _nothing() -> None:
+    """No progress to report."""
+
+
+def _minimise(opt: Any, loss_of: Any, n: int, epochs: int, batch_size: int, generator: Any,
+              on_epoch: Callable[[], Any] | None = None) -> float:
     """``epochs`` passes of minibatch steps of ``opt`` on ``loss_of(indices)`` over n samples (shuffled by the
-    seeded ``generator``); returns the last epoch's mean loss."""
+    seeded ``generator``), ``on_epoch()`` after each; returns the last epoch's mean loss."""
     loss_sum = 0.0
     for _ in range(epochs):
         loss_sum, count = 0.0, 0
@@ -288,6 +303,8 @@ def _minimise(opt: Any, loss_of: Any, n: int, epochs: int, batch_size: int, gene
             loss_sum += float(loss.detach()) * len(idx)
             count += len(idx)
         loss_sum /= max(count, 1)
+        if on_epoch is not None:
+            on_epoch()
     return loss_sum
 
 
@@ -300,9 +317,10 @@ def action_weights(actions: np.ndarray, balance: bool = True) -> np.ndarray:
     return (1.0 / np.maximum(actions.var(axis=0), 1e-8)).astype(np.float32)
 
 
-def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
+def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any,
+          on_epoch: Callable[[], Any] | None = None) -> float:
     """Fit the policy's mean action to the labels (MSE weighted per component, :func:`action_weights`);
-    returns the last epoch's mean loss."""
+    returns the last epoch's mean loss (``on_epoch()`` after each pass)."""
     import torch
 
     obs_np, act_np = data.arrays()
@@ -314,11 +332,13 @@ def clone(policy: Any, data: Demonstrations, params: ImitationParams, generator:
     opt = torch.optim.Adam(weights, lr=params.learning_rate, weight_decay=params.weight_decay,
                            **ADAM_FOREACH)
     return _minimise(opt, lambda idx: torch.mean(weight * (_mean_action(policy, obs[idx]) - act[idx]) ** 2),
-                     len(obs), params.epochs, params.batch_size, generator)
+                     len(obs), params.epochs, params.batch_size, generator, on_epoch)
 
 
-def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any) -> float:
-    """Fit a PPO policy's value head to the discounted returns (MSE); returns the last epoch's mean loss."""
+def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, generator: Any,
+              on_epoch: Callable[[], Any] | None = None) -> float:
+    """Fit a PPO policy's value head to the discounted returns (MSE); returns the last epoch's mean loss
+    (``on_epoch()`` after each pass)."""
     import torch
 
     obs = torch.as_tensor(np.concatenate(data.obs).astype(np.float32))
@@ -326,7 +346,7 @@ def fit_value(policy: Any, data: Demonstrations, params: ImitationParams, genera
     weights = list(policy.mlp_extractor.value_net.parameters()) + list(policy.value_net.parameters())
     opt = torch.optim.Adam(weights, lr=params.learning_rate, **ADAM_FOREACH)
     return _minimise(opt, lambda idx: torch.mean((policy.predict_values(obs[idx]).reshape(-1) - ret[idx]) ** 2),
-                     len(obs), params.value_epochs, params.batch_size, generator)
+                     len(obs), params.value_epochs, params.batch_size, generator, on_epoch)
 
 
 class LeanPolicy:
@@ -362,49 +382,70 @@ class LeanPolicy:
         return np.clip(mean.reshape(len(percepts), *self._shape), self._low, self._high)
 
 
+def progress_bar(total: int, desc: str, enabled: bool, unit: str = "task") -> Any:
+    """A tqdm bar on stderr (a disabled one, whose updates cost nothing, when not ``enabled``)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, file=sys.stderr)
+
+
 def pretrain(policy: Any, env: Any, drivers: Sequence[DriverParams], params: ImitationParams,
              reaction_time: float, seed: int, situation_envs: Sequence[Any] = (),
-             undelayed: tuple[int, ...] = (), lanes: Sequence[Sequence[Any]] = ()) -> dict[str, Any]:
+             undelayed: tuple[int, ...] = (), lanes: Sequence[Sequence[Any]] = (),
+             progress: bool = False) -> dict[str, Any]:
     """Demonstrations, cloning, DAgger rounds and the value pre-fit (module docstring) on ``policy`` in place.
 
     ``situation_envs``: raw envs of further situations (``params.situations``) where every round also drives
     ``params.situation_episodes`` episodes per driver. ``lanes``: for ``env`` and each situation env in turn,
     further envs of its scenario on which the DAgger rounds run their episodes in lock step (:func:`collect`).
-    Returns a summary per round (episodes, samples, cloning loss, the learner's mean return in the training
-    env) for the metadata.
+    ``progress``: a progress bar on stderr over the episodes driven and the cloning and value-fit passes (the
+    results are the same without it). Returns a summary per round (episodes, samples, cloning loss, the
+    learner's mean return in the training env) for the metadata.
     """
     import torch
 
     generator = torch.Generator().manual_seed(seed)
+    value_epochs = params.value_epochs if hasattr(policy, "mlp_extractor") else 0
+    per_round = len(drivers) * (params.episodes + len(situation_envs) * params.situation_episodes) + params.epochs
+    n_rounds = params.dagger_rounds + 1
+    bar = progress_bar(n_rounds * per_round + value_epochs, "imitation", progress)
 
     def one_round(r: int, learner: Any) -> tuple[Demonstrations, Demonstrations]:
         """(the training env's episodes, all episodes of the round)."""
-        kw = {"learner": learner, "gamma": params.gamma, "undelayed": undelayed}
+        bar.set_description(f"imitation, round {r + 1}/{n_rounds}: driving")
+        kw = {"learner": learner, "gamma": params.gamma, "undelayed": undelayed, "on_episode": bar.update}
         main = collect(env, drivers, params.episodes, reaction_time, seed, r, lanes=lane_of(0), **kw)
         out = Demonstrations()
         out.extend(main)
         for k, extra in enumerate(situation_envs, start=1):
             out.extend(collect(extra, drivers, params.situation_episodes, reaction_time, seed, r, stream=k,
                                lanes=lane_of(k), **kw))
+        bar.set_description(f"imitation, round {r + 1}/{n_rounds}: cloning")
         return main, out
 
     def lane_of(k: int) -> Sequence[Any]:
         return lanes[k] if k < len(lanes) else ()
 
-    policy.set_training_mode(True)
-    last, data = one_round(0, None)
-    rounds = [{"round": 0, "episodes": data.episodes, "samples": data.steps,
-               "loss": clone(policy, data, params, generator)}]
-    for r in range(1, params.dagger_rounds + 1):
-        policy.set_training_mode(False)
-        last, new = one_round(r, LeanPolicy(policy))
+    def cloned(data: Demonstrations) -> float:
+        loss = clone(policy, data, params, generator, bar.update)
+        bar.set_postfix_str(f"loss {loss:.4g}")
+        return loss
+
+    with bar:
         policy.set_training_mode(True)
-        data.extend(new)
-        rounds.append({"round": r, "episodes": new.episodes, "samples": data.steps,
-                       "learner_mean_discounted_return": float(np.mean([x[0] for x in last.returns])),
-                       "loss": clone(policy, data, params, generator)})
-    value_loss = None
-    if hasattr(policy, "mlp_extractor") and params.value_epochs > 0:
-        value_loss = fit_value(policy, last, params, generator)
-    policy.set_training_mode(False)
+        last, data = one_round(0, None)
+        rounds = [{"round": 0, "episodes": data.episodes, "samples": data.steps, "loss": cloned(data)}]
+        for r in range(1, params.dagger_rounds + 1):
+            policy.set_training_mode(False)
+            last, new = one_round(r, LeanPolicy(policy))
+            policy.set_training_mode(True)
+            data.extend(new)
+            rounds.append({"round": r, "episodes": new.episodes, "samples": data.steps,
+                           "learner_mean_discounted_return": float(np.mean([x[0] for x in last.returns])),
+                           "loss": cloned(data)})
+        value_loss = None
+        if value_epochs > 0:
+            bar.set_description("imitation: value pre-fit")
+            value_loss = fit_value(policy, last, params, generator, bar.update)
+        policy.set_training_mode(False)
     return {"rounds": rounds, "value_loss": value_loss, "drivers": [d.name for d in drivers]}

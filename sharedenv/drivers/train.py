@@ -43,7 +43,7 @@ from sharedenv.config import (
     from_mapping,
     load_toml,
 )
-from sharedenv.drivers.imitation import ADAM_FOREACH, ImitationParams, LeanPolicy, pretrain
+from sharedenv.drivers.imitation import ADAM_FOREACH, ImitationParams, LeanPolicy, pretrain, progress_bar
 from sharedenv.drivers.scripted import DriverParams
 from sharedenv.drivers.wrappers import OBS_SCALE, PROPRIOCEPTIVE, ReactionDelay, ScaledObservation
 from sharedenv.envs.shared_control import RewardConfig
@@ -338,14 +338,14 @@ def build_model(config: TrainConfig, env: Any) -> Any:
 
 # ------------------------------------------------------------------------------------------------ evaluation
 def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, first_seed: int | None = None,
-             env: gym.Env[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+             env: gym.Env[np.ndarray, np.ndarray] | None = None, progress: bool = False) -> dict[str, Any]:
     """Run ``policy.predict`` (deterministic) on episodes with the seeds first_seed, first_seed + 1, ...
 
     ``policy`` sees the training observation (delayed and scaled); the training command passes the model's policy
     as :class:`~sharedenv.drivers.imitation.LeanPolicy` (the actions of ``model.predict``, bit for bit, cheaper).
     Returns the mean return and length, the fraction of episodes ending in a crash / road departure / full length,
     the largest |e_y| [m] and the mean per-episode KPIs ``driver_effort``, ``tlc_time_below`` and ``yaw_rate_max``
-    (sharedenv.kpi).
+    (sharedenv.kpi). ``progress``: a progress bar over the episodes on stderr.
     """
     n = config.eval_episodes if episodes is None else episodes
     seed0 = config.eval_seed if first_seed is None else first_seed
@@ -353,6 +353,7 @@ def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, firs
     env = make_env(config) if env is None else env
     returns, lengths, crashes, departures, full, ey_max = [], [], [], [], [], 0.0
     effort, tlc_below, yaw_max = [], [], []
+    bar = progress_bar(n, "evaluation", progress, unit="ep")
     try:
         for i in range(n):
             obs, _ = env.reset(seed=seed0 + i)
@@ -371,7 +372,9 @@ def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, firs
             effort.append(float(ep.get("driver_effort") or 0.0))
             tlc_below.append(float(ep.get("tlc_time_below") or 0.0))
             yaw_max.append(float(ep.get("yaw_rate_max") or 0.0))
+            bar.update()
     finally:
+        bar.close()
         if own:
             env.close()
     return {
@@ -384,19 +387,14 @@ def evaluate(policy: Any, config: TrainConfig, episodes: int | None = None, firs
     }
 
 
-def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
-               evaluations: list[dict[str, Any]]) -> Any:
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+def steps_callback(total: int, desc: str) -> Any:
+    """An SB3 callback showing a tqdm progress bar over env steps on stderr (SB3's own bar needs ``rich``) that
+    ends at ``total``: PPO finishes its last rollout (n_steps × n_envs) beyond it, those steps are not counted."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
     class TqdmCallback(BaseCallback):
-        """A tqdm progress bar over env steps (SB3's own bar needs ``rich``) that ends at ``total``: PPO finishes
-        its last rollout (n_steps × n_envs) beyond it, those steps are not counted."""
-
         def _on_training_start(self) -> None:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total, unit="step", desc=f"{config.use_case}-{config.algo}",
-                            dynamic_ncols=True, file=sys.stderr)
+            self.bar = progress_bar(total, desc, True, unit="step")
 
         def _on_step(self) -> bool:
             self.bar.update(min(self.training_env.num_envs, total - self.bar.n))
@@ -404,6 +402,13 @@ def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
 
         def _on_training_end(self) -> None:
             self.bar.close()
+
+    return TqdmCallback()
+
+
+def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
+               evaluations: list[dict[str, Any]]) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     class PeriodicEval(BaseCallback):
         """Every ``eval_every`` env steps: :func:`evaluate` on the fixed evaluation seeds (own env)."""
@@ -437,7 +442,7 @@ def _callbacks(config: TrainConfig, total: int, progress: bool, verbose: bool,
 
     cbs: list[BaseCallback] = []
     if progress:
-        cbs.append(TqdmCallback())
+        cbs.append(steps_callback(total, f"{config.use_case}-{config.algo}"))
     if config.eval_every > 0:
         cbs.append(PeriodicEval())
     return CallbackList(cbs)
@@ -470,13 +475,13 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
         t0, c0 = time.perf_counter(), time.process_time()
         imitation_seconds = 0.0
         if config.imitation.population:
-            imitation = _pretrain(model, config, scenario, config.n_envs if vec == "native" else 1)
+            imitation = _pretrain(model, config, scenario, config.n_envs if vec == "native" else 1, progress)
             imitation_seconds = time.perf_counter() - t0
         if config.timesteps > 0:
             model.learn(total_timesteps=config.timesteps,
                         callback=_callbacks(config, config.timesteps, progress, verbose, evaluations))
         elif config.eval_every > 0:
-            evaluations.append({"timesteps": 0, **evaluate(LeanPolicy(model.policy), config)})
+            evaluations.append({"timesteps": 0, **evaluate(LeanPolicy(model.policy), config, progress=progress)})
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         venv.close()
@@ -487,16 +492,17 @@ def train(config: TrainConfig, out: str | Path | None = None, *, progress: bool 
     return result
 
 
-def _pretrain(model: Any, config: TrainConfig, scenario: ScenarioConfig, lanes: int = 1) -> dict[str, Any]:
-    """Imitation pre-training of ``model.policy`` on raw training envs (:func:`pretrain`); ``lanes`` > 1 envs per
-    scenario run the DAgger rounds' episodes in lock step with one batched policy call per step (the native
-    vector env's training: ``--vec native``)."""
+def _pretrain(model: Any, config: TrainConfig, scenario: ScenarioConfig, lanes: int = 1,
+              progress: bool = False) -> dict[str, Any]:
+    """Imitation pre-training of ``model.policy`` on raw training envs (:func:`pretrain`, with its progress bar
+    when ``progress``); ``lanes`` > 1 envs per scenario run the DAgger rounds' episodes in lock step with one
+    batched policy call per step (the native vector env's training: ``--vec native``)."""
     scenarios = [scenario, *config.situation_scenarios()]
     envs = [[make_raw_env(config, s) for _ in range(lanes)] for s in scenarios]
     try:
         return pretrain(model.policy, envs[0][0], config.demonstrators(), config.imitation, config.reaction_time,
                         config.seed, situation_envs=[e[0] for e in envs[1:]], undelayed=config.undelayed(),
-                        lanes=[e[1:] for e in envs])
+                        lanes=[e[1:] for e in envs], progress=progress)
     finally:
         for group in envs:
             for env in group:

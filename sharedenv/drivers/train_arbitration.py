@@ -58,8 +58,9 @@ from sharedenv.drivers.imitation import (
     _episode_seed,
     clone,
     fit_value,
+    progress_bar,
 )
-from sharedenv.drivers.train import PpoParams, _set_determinism
+from sharedenv.drivers.train import PpoParams, _set_determinism, steps_callback
 from sharedenv.envs.arbitration_env import ArbitrationEnv, load_reward
 from sharedenv.validation import ConfigError, check_fields, one_of, ranged
 
@@ -131,10 +132,12 @@ Act = Callable[[np.ndarray, np.ndarray | None], Any]
 
 
 def _rollouts(env: ArbitrationEnv, seeds: Sequence[int], act: Act, teacher: Arbitration | None = None,
-              gamma: float = 0.99, reward_scale: float = 1.0) -> tuple[Demonstrations, dict[str, Any]]:
+              gamma: float = 0.99, reward_scale: float = 1.0, on_episode: Callable[[], Any] | None = None
+              ) -> tuple[Demonstrations, dict[str, Any]]:
     """Episodes with the given seeds driven by ``act``; with a ``teacher``, every step's observation is stored
     with the teacher's decision on the same context as an action (the label). Returns the labelled data (with
-    the discounted returns of the scaled rewards) and the episodes' mean return (unscaled) and KPI counts."""
+    the discounted returns of the scaled rewards) and the episodes' mean return (unscaled) and KPI counts.
+    ``on_episode()`` is called as each episode ends (a progress bar's tick)."""
     data = Demonstrations()
     returns, counts = [], {"events": 0, "crashes": 0, "near_misses": 0, "off_roads": 0}
     for seed in seeds:
@@ -160,26 +163,31 @@ def _rollouts(env: ArbitrationEnv, seeds: Sequence[int], act: Act, teacher: Arbi
             data.actions.append(np.asarray(labels, np.float32))
             data.returns.append(_discounted([r * reward_scale for r in rewards], gamma))
             data.episodes += 1
+        if on_episode is not None:
+            on_episode()
     summary = {"episodes": len(returns), "first_seed": int(seeds[0]) if len(seeds) else None,
                "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)), **counts}
     return data, summary
 
 
-def evaluate_policy(predict: Any, env: ArbitrationEnv, seeds: Sequence[int]) -> dict[str, Any]:
+def evaluate_policy(predict: Any, env: ArbitrationEnv, seeds: Sequence[int],
+                    on_episode: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Mean return and KPI counts of ``predict(obs) -> action`` over episodes with the given seeds."""
-    return _rollouts(env, seeds, lambda obs, _: predict(obs))[1]
+    return _rollouts(env, seeds, lambda obs, _: predict(obs), on_episode=on_episode)[1]
 
 
-def _evaluate_teacher(env: ArbitrationEnv, seeds: Sequence[int]) -> dict[str, Any]:
+def _evaluate_teacher(env: ArbitrationEnv, seeds: Sequence[int],
+                      on_episode: Callable[[], Any] | None = None) -> dict[str, Any]:
     """The teacher's decisions through the learned limits (the clone's target, rate limit included)."""
-    return _rollouts(env, seeds, lambda _, label: label, teacher_for(env))[1]
+    return _rollouts(env, seeds, lambda _, label: label, teacher_for(env), on_episode=on_episode)[1]
 
 
 def teacher_init(policy: Any, env: ArbitrationEnv, params: ImitationParams, seed: int,
-                 reward_scale: float = 1.0) -> dict[str, Any]:
+                 reward_scale: float = 1.0, progress: bool = False) -> dict[str, Any]:
     """Behaviour cloning + DAgger of :func:`teacher_for` and the value pre-fit on an SB3 PPO ``policy`` in place
     (module docstring, steps 1-3). Returns a summary per round (episodes, samples, cloning loss, the driving
-    policy's mean return and crashes) and the value loss, for the training record."""
+    policy's mean return and crashes) and the value loss, for the training record. ``progress``: a progress
+    bar on stderr over the episodes and the cloning and value-fit passes (the results are the same without)."""
     import torch
 
     generator = torch.Generator().manual_seed(seed)
@@ -188,28 +196,39 @@ def teacher_init(policy: Any, env: ArbitrationEnv, params: ImitationParams, seed
     rounds = []
     last = data
     lean = LeanPolicy(policy)                 # policy.predict(obs, deterministic=True)'s actions, bit for bit
-    for r in range(params.dagger_rounds + 1):
-        policy.set_training_mode(False)
-        if r == 0:
-            act: Act = lambda _, label: label                                           # noqa: E731
-        else:
-            act = lambda obs, _: lean.predict(obs)[0]                                   # noqa: E731
-        seeds = [_episode_seed(seed, r, 0, e) for e in range(params.episodes)]
-        last, summary = _rollouts(env, seeds, act, teacher, params.gamma, reward_scale)
-        data.extend(last)
-        policy.set_training_mode(True)
-        loss = clone(policy, data, params, generator)
-        rounds.append({"round": r, "driver": "teacher" if r == 0 else "policy", "episodes": last.episodes,
-                       "samples": data.steps, "mean_return": summary["mean_return"],
-                       "crashes": summary["crashes"], "events": summary["events"], "loss": loss})
-    value_loss = fit_value(policy, last, params, generator) if params.value_epochs > 0 else None
+    n_rounds = params.dagger_rounds + 1
+    value_epochs = params.value_epochs
+    with progress_bar(n_rounds * (params.episodes + params.epochs) + value_epochs, "teacher initialisation",
+                      progress) as bar:
+        for r in range(n_rounds):
+            policy.set_training_mode(False)
+            if r == 0:
+                act: Act = lambda _, label: label                                       # noqa: E731
+            else:
+                act = lambda obs, _: lean.predict(obs)[0]                               # noqa: E731
+            seeds = [_episode_seed(seed, r, 0, e) for e in range(params.episodes)]
+            bar.set_description(f"teacher initialisation, round {r + 1}/{n_rounds}: driving")
+            last, summary = _rollouts(env, seeds, act, teacher, params.gamma, reward_scale, bar.update)
+            data.extend(last)
+            policy.set_training_mode(True)
+            bar.set_description(f"teacher initialisation, round {r + 1}/{n_rounds}: cloning")
+            loss = clone(policy, data, params, generator, bar.update)
+            bar.set_postfix_str(f"loss {loss:.4g}")
+            rounds.append({"round": r, "driver": "teacher" if r == 0 else "policy", "episodes": last.episodes,
+                           "samples": data.steps, "mean_return": summary["mean_return"],
+                           "crashes": summary["crashes"], "events": summary["events"], "loss": loss})
+        value_loss = None
+        if value_epochs > 0:
+            bar.set_description("teacher initialisation: value pre-fit")
+            value_loss = fit_value(policy, last, params, generator, bar.update)
     policy.set_training_mode(False)
     return {"teacher": env.env.default_arbitration, "rounds": rounds, "value_loss": value_loss}
 
 
 def train_arbitration(config: ArbitrationTrainConfig, out: str | Path | None = None,
-                      command: str = "") -> dict[str, Any]:
-    """Train one learned arbitration; save it to ``out`` (``<out>.pt`` + ``<out>.json``) when given.
+                      command: str = "", progress: bool = False) -> dict[str, Any]:
+    """Train one learned arbitration; save it to ``out`` (``<out>.pt`` + ``<out>.json``) when given; with
+    ``progress``, progress bars on stderr (the initialisation, PPO's steps, the evaluations).
 
     Returns the training record (also stored in the JSON): timesteps, wall and CPU seconds (initialisation and
     PPO), the initialisation's rounds, and the evaluations on the same fixed seeds: the trained (deterministic)
@@ -240,21 +259,25 @@ def train_arbitration(config: ArbitrationTrainConfig, out: str | Path | None = N
     wall0, cpu0 = time.perf_counter(), time.process_time()
     init = None
     if config.init == "teacher":
-        init = teacher_init(model.policy, env, config.imitation, config.seed, scale)
+        init = teacher_init(model.policy, env, config.imitation, config.seed, scale, progress)
     init_wall, init_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if init is not None:
-        evaluation["clone"] = evaluate_policy(deterministic, eval_env, seeds)
+        with progress_bar(len(seeds), "evaluation of the clone", progress, unit="ep") as bar:
+            evaluation["clone"] = evaluate_policy(deterministic, eval_env, seeds, bar.update)
     wall1, cpu1 = time.perf_counter(), time.process_time()
     if config.timesteps > 0:
-        model.learn(total_timesteps=config.timesteps)
+        model.learn(total_timesteps=config.timesteps,
+                    callback=steps_callback(config.timesteps, f"{config.use_case} arbitration PPO") if progress
+                    else None)
     wall, ppo_cpu = init_wall + time.perf_counter() - wall1, time.process_time() - cpu1
-    evaluation["trained"] = evaluate_policy(deterministic, eval_env, seeds)
-    if init is not None:
-        evaluation["teacher"] = _evaluate_teacher(eval_env, seeds)
-    rng = np.random.default_rng(config.seed)
-    size = action_size(eval_env.limits)
-    evaluation["random"] = evaluate_policy(lambda o: rng.uniform(-1.0, 1.0, size).astype(np.float32), eval_env,
-                                           seeds)
+    with progress_bar(len(seeds) * (3 if init is not None else 2), "evaluation", progress, unit="ep") as bar:
+        evaluation["trained"] = evaluate_policy(deterministic, eval_env, seeds, bar.update)
+        if init is not None:
+            evaluation["teacher"] = _evaluate_teacher(eval_env, seeds, bar.update)
+        rng = np.random.default_rng(config.seed)
+        size = action_size(eval_env.limits)
+        evaluation["random"] = evaluate_policy(lambda o: rng.uniform(-1.0, 1.0, size).astype(np.float32),
+                                               eval_env, seeds, bar.update)
     record = {"algo": "ppo", "command": command, "init": config.init, "timesteps": config.timesteps,
               "train_seconds": round(wall, 1), "train_cpu_seconds": round(init_cpu + ppo_cpu, 1),
               "init_cpu_seconds": round(init_cpu, 1), "ppo_cpu_seconds": round(ppo_cpu, 1),

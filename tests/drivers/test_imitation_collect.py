@@ -106,6 +106,28 @@ def test_native_training_runs_the_imitation_in_lock_step_and_is_deterministic() 
     assert 0.0 < a.imitation_seconds <= a.seconds
 
 
+@pytest.mark.slow
+def test_the_imitation_shows_its_progress_and_the_bar_changes_nothing(capsys) -> None:
+    """``sharedenv train``'s imitation (and its final evaluation) under a progress bar: every episode and pass
+    counted, the parameters those of a run without it."""
+    cfg = load_config(use_case="corrective", overrides={
+        "timesteps": 0, "eval_every": 1, "eval_episodes": 2, "seed": 5, "scenario_overrides": {"duration": 4.0},
+        "imitation": {"population": "default", "drivers": 2, "episodes": 2, "dagger_rounds": 1, "epochs": 2,
+                      "value_epochs": 1, "situations": ["lane_keeping"], "situation_episodes": 1}})
+    quiet = train(cfg)
+    assert capsys.readouterr().err == ""
+    shown = train(cfg, progress=True)
+    err = capsys.readouterr().err
+    # 2 rounds × (2 drivers × (2 + 1 situation) episodes + 2 cloning passes) + 1 value pass
+    assert "imitation, round 2/2: cloning" in err and "imitation: value pre-fit" in err and "17/17" in err
+    assert "evaluation: 100%" in err and "2/2" in err
+    for (ka, va), (kb, vb) in zip(quiet.model.policy.state_dict().items(),
+                                  shown.model.policy.state_dict().items(), strict=True):
+        assert ka == kb
+        np.testing.assert_array_equal(va.numpy(), vb.numpy(), err_msg=ka)
+    assert quiet.imitation == shown.imitation and quiet.evaluations == shown.evaluations
+
+
 def test_multi_tensor_adam_is_the_one_tensor_adam_bit_for_bit() -> None:
     """ADAM_FOREACH (every optimizer of the training code) changes the speed, not a bit of the parameters."""
     import torch

@@ -38,7 +38,8 @@ def test_a_short_teacher_guided_run_beats_random_actions_on_the_full_return(tmp_
 
 
 @pytest.mark.slow
-def test_teacher_guided_training_twice_with_one_seed_gives_identical_weights(tmp_path):
+def test_teacher_guided_training_twice_with_one_seed_gives_identical_weights(tmp_path, capsys):
+    """Also: the second run shows its progress bars (initialisation, PPO, evaluations), which change nothing."""
     pytest.importorskip("stable_baselines3")
     import torch
 
@@ -46,8 +47,13 @@ def test_teacher_guided_training_twice_with_one_seed_gives_identical_weights(tmp
                                     scenario={"duration": 4.0},
                                     ppo=dataclasses.replace(SMALL_PPO, n_steps=128, batch_size=32, n_epochs=2),
                                     imitation=ImitationParams(episodes=2, dagger_rounds=1, epochs=3, value_epochs=2))
-    records = [train_arbitration(cfg, tmp_path / name) for cfg, name in
+    records = [train_arbitration(cfg, tmp_path / name, progress=name == "b") for cfg, name in
                ((config, "a"), (config, "b"), (dataclasses.replace(config, seed=4), "c"))]
+    err = capsys.readouterr().err
+    # 2 rounds × (2 episodes + 3 cloning passes) + 2 value passes; 128 PPO steps; 1 seed × (trained, teacher, random)
+    for bar in ("teacher initialisation: value pre-fit", "12/12", "corrective arbitration PPO", "128/128",
+                "evaluation of the clone", "evaluation: 100%", "3/3"):
+        assert bar in err, bar
     a, b, c = (torch.load(tmp_path / f"{name}.pt", weights_only=True) for name in "abc")
     assert set(a) == set(b) and all(torch.equal(a[k], b[k]) for k in a)
     assert records[0]["initialisation"] == records[1]["initialisation"]
