@@ -29,6 +29,7 @@ import contextlib
 import shutil
 import socket
 import tempfile
+import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -85,7 +86,13 @@ class RayBackend:
 
     If Ray is already initialised in this process, that connection is used (``address`` and ``num_cpus`` are
     then ignored) and left open by :meth:`close`.
+
+    Thread-safe: a sweep's rows run concurrently, their tasks interleaved on the cluster (``concurrent`` = True
+    tells :mod:`sharedenv.study.sweep`); the hang clock is the backend's, so a row whose tasks wait behind
+    another row's is not taken for hung.
     """
+
+    concurrent = True
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, max_retries: int = 3,
                  temp_dir: str | None = None, log_to_driver: bool = True,
@@ -106,6 +113,9 @@ class RayBackend:
         self._started = False
         self._own_temp: str | None = None
         self._task: Any = None
+        self._lock = threading.Lock()
+        self._progress = time.monotonic()
+        """When a batch of this backend last finished or batches were last submitted (monotonic) [s]."""
 
     # -------------------------------------------------------------------------------------------- lifecycle
 
@@ -115,10 +125,13 @@ class RayBackend:
         Raises:
             RayAddressError: no cluster at ``address``.
         """
+        with self._lock:
+            if self._task is None:
+                self._start(workers)
+
+    def _start(self, workers: int) -> None:
         import ray
 
-        if self._task is not None:
-            return
         if not ray.is_initialized():
             if self.address is None:
                 temp = self.temp_dir or tempfile.mkdtemp(prefix="se_ray_")
@@ -179,15 +192,16 @@ class RayBackend:
         mine = code_digest()
         limit = _run.hang_limit(max(map(_run.simulated_time, batches)))
         pending = {self._task.remote(self.task, b): i for i, b in enumerate(batches)}
-        restarts, progress = 0, time.monotonic()
+        restarts = 0
+        self._progress = time.monotonic()
         try:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1, timeout=_run.POLL)
                 if not done:
-                    if time.monotonic() - progress > limit:
+                    if time.monotonic() - self._progress > limit:
                         restarts += 1
                         pending = self._restart(pending, batches, restarts, limit)
-                        progress = time.monotonic()
+                        self._progress = time.monotonic()
                     continue
                 digest, results = ray.get(done[0])
                 del pending[done[0]]
@@ -196,7 +210,7 @@ class RayBackend:
                                        f"{digest[:12]}, this process {mine[:12]}): install the same "
                                        "sharedenv on every node, and do not edit the sources while a "
                                        "study runs")
-                restarts, progress = 0, time.monotonic()
+                restarts, self._progress = 0, time.monotonic()
                 yield results
         finally:
             for ref in pending:

@@ -420,8 +420,9 @@ def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: B
     document (``rows`` in grid order).
 
     All rows share one backend. With the local backend (default: one :class:`sharedenv.study.run.LocalPool` for
-    the whole sweep) and ``workers > 1`` the rows run concurrently, their episodes interleaved in the one
-    worker pool; every row's files are the same as when run alone (a study is a pure function of its config).
+    the whole sweep) or a :class:`sharedenv.study.ray_backend.RayBackend` and ``workers > 1`` the rows run
+    concurrently, their episodes interleaved in the one worker pool or on the cluster; every row's files are the
+    same as when run alone (a study is a pure function of its config).
     """
     out = Path(out)
     with contextlib.ExitStack() as stack:
@@ -433,8 +434,7 @@ def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: B
                 print(f"sweep row {row.name}: {len(make_jobs(study))} episodes -> {study.out}", file=sys.stderr)
         concurrent = bool(getattr(backend, "concurrent", False)) and workers > 1 and len(studies) > 1
         if concurrent:
-            assert isinstance(backend, LocalPool)
-            backend.start(workers)       # one pool before the rows start, so no row runs in this process
+            backend.start(workers)  # type: ignore[attr-defined]  # once, before the rows (a pool: no row in-process)
             with ThreadPoolExecutor(max_workers=len(studies)) as rows_pool:
                 futures = [rows_pool.submit(run_study, study, False, backend, batch_size) for _, study in studies]
                 results = [f.result() for f in futures]

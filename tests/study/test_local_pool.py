@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import pytest
 
@@ -93,19 +94,26 @@ def _kill_workers(pool: LocalPool, stop: threading.Event, when: Path | None = No
                   sig: int = signal.SIGKILL) -> None:
     """Send ``sig`` (SIGKILL; SIGSTOP: alive, but never finishing its batch) to the pool's current worker
     processes: once the first episode file exists under ``when`` (then one worker, once), or every worker as soon
-    as it exists (``once=False``) until ``stop`` is set."""
+    as it exists (``once=False``) until ``stop`` is set.
+
+    Each process is signalled once, and only while it is alive: the executor's table keeps dead workers, whose
+    pids the system hands out again (pid_max may be 32768), and signalling those could stop or kill an unrelated
+    process, e.g. another test's worker."""
+    signalled: list[Any] = []
     while not stop.is_set():
         executor = pool._pool
         procs = [] if executor is None else run_module._processes(executor)
         ready = when is None or any(when.rglob("*.json"))
         if procs and ready:
             for p in procs[:1] if once else procs:
-                if p.pid is not None:
-                    try:
-                        os.kill(p.pid, sig)
-                    except ProcessLookupError:
-                        pass
-            if once:
+                if p.pid is None or any(p is q for q in signalled) or not p.is_alive():
+                    continue
+                signalled.append(p)
+                try:
+                    os.kill(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            if once and signalled:
                 return
         time.sleep(0.002)
 

@@ -219,3 +219,53 @@ def test_ray_tasks_that_keep_hanging_end_the_study_with_a_clear_error(ray_instan
             pytest.raises(WorkerLostError, match=r"finished no batch for 2 s, 2 times in a row .* 4 episode\(s\): "):
         run_study(small(tmp_path / "ray", workers=2), progress=False, backend=backend, batch_size=2)
     assert not (tmp_path / "ray" / "kpis.json").exists()
+
+
+SWEEP = """
+[sweep]
+use_case = "evasive"
+seed = 3
+events = 1
+bootstrap = 200
+
+[overrides]
+duration = 12.0
+
+[[variant]]
+arbitration = "baseline"
+
+[[variant]]
+name = "fixed"
+arbitration = "fixed"
+lambda = [6]
+
+[[population]]
+name = "two"
+n_drivers = 2
+"""
+
+
+def test_a_sweep_runs_its_rows_concurrently_on_ray_with_the_local_bytes(ray_instance, tmp_path, monkeypatch):
+    """The rows run at once, their tasks interleaved on the cluster (the backend is asked from two threads);
+    sweep.json and every row's kpis.json are byte-identical to the in-process sweep's."""
+    import threading
+
+    from sharedenv.study import sweep as sweep_module
+    from sharedenv.study.sweep import load_sweep, run_sweep
+
+    path = tmp_path / "s.toml"
+    path.write_text(SWEEP, encoding="utf-8")
+    run_sweep(load_sweep(path), tmp_path / "local", workers=1, progress=False)
+    threads: set[int] = set()
+    real = sweep_module.run_study
+
+    def noted(*args, **kwargs):
+        threads.add(threading.get_ident())
+        return real(*args, **kwargs)
+    monkeypatch.setattr(sweep_module, "run_study", noted)
+    run_sweep(load_sweep(path), tmp_path / "ray", workers=2, backend=RayBackend(), batch_size=1, progress=False)
+    assert len(threads) == 2 and threading.get_ident() not in threads       # one thread per row
+    assert (tmp_path / "ray" / "sweep.json").read_bytes() == (tmp_path / "local" / "sweep.json").read_bytes()
+    for row in ("baseline", "fixed_6"):
+        assert ((tmp_path / "ray" / "studies" / row / "kpis.json").read_bytes()
+                == (tmp_path / "local" / "studies" / row / "kpis.json").read_bytes())
