@@ -235,12 +235,8 @@ class RayBackend:
 
 def _hung_message(batches: Sequence[Batch], restarts: int, limit: float) -> str:
     """The :class:`WorkerLostError` text of a Ray study whose tasks kept hanging."""
-    jobs = [j for b in batches for j in b.jobs]
-    named = ", ".join(j.stem for j in jobs[:4])
-    more = f" and {len(jobs) - 4} more" if len(jobs) > 4 else ""
     return (f"the Ray cluster finished no batch for {limit:.0f} s, {restarts} times in a row (hung workers, or no "
-            f"CPU free for the tasks), while running {len(jobs)} episode(s): {named}{more}; the finished "
-            "episodes are stored, a rerun resumes")
+            f"CPU free for the tasks), {_run.episodes_left(batches)}")
 
 
 @contextlib.contextmanager

@@ -68,7 +68,8 @@ if TYPE_CHECKING:   # the report (statistics, scipy) is imported where it is use
     from sharedenv.study.report import EpisodeRecord
 
 __all__ = ["StudyResult", "Backend", "LocalPool", "WorkerLostError", "run_episode", "run_batch", "local_backend",
-           "run_study", "kpi_table", "default_batch_size", "local_batch_size", "hang_limit", "simulated_time"]
+           "run_study", "kpi_table", "default_batch_size", "local_batch_size", "hang_limit", "simulated_time",
+           "episodes_left"]
 
 
 _ENV_CACHE: dict[tuple[str, str, str, str], Any] = {}
@@ -437,13 +438,18 @@ class WorkerLostError(RuntimeError):
 def _lost_message(batches: Sequence[Batch], restarts: int, hung: float | None = None) -> str:
     """The :class:`WorkerLostError` text: how often the pool broke (the last time: a death, or a hang past the
     limit ``hung`` [s]) and the episodes (stems) left to run."""
+    what = (f"died {restarts} times in a row (killed, out of memory or a crash)" if hung is None else
+            f"broke {restarts} times in a row, the last time hung (no batch finished for {hung:.0f} s)")
+    return f"a worker of the local pool {what} {episodes_left(batches)}"
+
+
+def episodes_left(batches: Sequence[Batch]) -> str:
+    """The end of a :class:`WorkerLostError` text (local pool or Ray): the episodes (stems) left to run."""
     jobs = [j for b in batches for j in b.jobs]
     named = ", ".join(j.stem for j in jobs[:4])
     more = f" and {len(jobs) - 4} more" if len(jobs) > 4 else ""
-    what = (f"died {restarts} times in a row (killed, out of memory or a crash)" if hung is None else
-            f"broke {restarts} times in a row, the last time hung (no batch finished for {hung:.0f} s)")
-    return (f"a worker of the local pool {what} while running {len(jobs)} episode(s): {named}{more}; the "
-            "finished episodes are stored, a rerun resumes")
+    return (f"while running {len(jobs)} episode(s): {named}{more}; the finished episodes are stored, a rerun "
+            "resumes")
 
 
 def local_backend(batches: Sequence[Batch], workers: int) -> Iterator[list[EpisodeResult]]:
