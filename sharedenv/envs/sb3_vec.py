@@ -7,15 +7,18 @@ Its own module because importing stable-baselines3 imports torch (≈ 1-2 s), wh
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from sharedenv.envs.vector import ObservationHook, SharedControlVectorEnv
+__all__ = ["SB3VecEnv", "ObservationHook"]
 
-__all__ = ["SB3VecEnv"]
+ObservationHook = Callable[[int, np.ndarray, bool], np.ndarray]
+"""``hook(i, obs, reset)`` -> the observation env i's agent sees (``reset``: the first of an episode), e.g. a
+reaction-time delay line and a scaling per env; applied by :class:`SB3VecEnv`."""
 
 try:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv as _SB3VecEnv
@@ -24,7 +27,9 @@ except ImportError:  # stable-baselines3 is an optional extra
 
 
 class SB3VecEnv(_SB3VecEnv):  # type: ignore[misc,valid-type]
-    """A :class:`SharedControlVectorEnv` as a stable-baselines3 ``VecEnv`` (SAME_STEP autoreset).
+    """A :class:`sharedenv.envs.vector.SharedControlVectorEnv` (``venv``, SAME_STEP autoreset) as a
+    stable-baselines3 ``VecEnv``. This module does not import :mod:`sharedenv.envs.vector`, which offers this
+    class lazily under its own name.
 
     ``infos[i]`` is env i's info; at an episode's end it also holds ``terminal_observation``,
     ``TimeLimit.truncated`` and ``episode`` = {"r": return, "l": length, "t": wall time since start [s]} as
@@ -32,7 +37,7 @@ class SB3VecEnv(_SB3VecEnv):  # type: ignore[misc,valid-type]
     e.g. to a delayed and scaled percept, with ``observation_space`` its space.
     """
 
-    def __init__(self, venv: SharedControlVectorEnv, observation_hook: ObservationHook | None = None,
+    def __init__(self, venv: Any, observation_hook: ObservationHook | None = None,
                  observation_space: gym.spaces.Space[Any] | None = None) -> None:
         if _SB3VecEnv is object:
             raise ImportError("SB3VecEnv needs stable-baselines3 (pip install 'sharedenv[rl]')")

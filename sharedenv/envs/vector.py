@@ -21,7 +21,6 @@ gymnasium's TimeLimit would.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -33,15 +32,10 @@ from sharedenv.control.nmpc.solver import solve_many
 from sharedenv.envs.shared_control import CorrectiveEnv, EvasiveEnv, SharedControlEnv
 from sharedenv.physics.steering import ExecutionLoopBatch
 
-__all__ = ["SharedControlVectorEnv", "make_vec", "ObservationHook"]
+__all__ = ["SharedControlVectorEnv", "make_vec"]
 
 _ENV_CLASSES: dict[str, type[SharedControlEnv]] = {ENV_IDS["corrective"]: CorrectiveEnv,
                                                    ENV_IDS["evasive"]: EvasiveEnv}
-
-ObservationHook = Callable[[int, np.ndarray, bool], np.ndarray]
-"""``hook(i, obs, reset)`` -> the observation env i's agent sees (``reset``: the first of an episode), e.g. a
-reaction-time delay line and a scaling per env; applied by :class:`sharedenv.envs.sb3_vec.SB3VecEnv`."""
-
 
 class SharedControlVectorEnv(SyncVectorEnv):
     """``num_envs`` envs of one id with the same constructor arguments, stepped in batches (module docstring).
@@ -212,10 +206,11 @@ def evasive_vector_entry_point(num_envs: int, **kwargs: Any) -> SharedControlVec
 
 
 def __getattr__(name: str) -> Any:
-    """``SB3VecEnv`` lives in :mod:`sharedenv.envs.sb3_vec` (importing it imports stable-baselines3 and torch, which
-    a Gymnasium user of the vector env does not need); it is still found here, on first use."""
-    if name == "SB3VecEnv":
-        from sharedenv.envs.sb3_vec import SB3VecEnv
+    """``SB3VecEnv`` and ``ObservationHook`` live in :mod:`sharedenv.envs.sb3_vec` (importing it imports
+    stable-baselines3 and torch, which a Gymnasium user of the vector env does not need); they are still found
+    here, on first use."""
+    if name in ("SB3VecEnv", "ObservationHook"):
+        from sharedenv.envs import sb3_vec
 
-        return SB3VecEnv
+        return getattr(sb3_vec, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
