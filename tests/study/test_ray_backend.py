@@ -221,28 +221,7 @@ def test_ray_tasks_that_keep_hanging_end_the_study_with_a_clear_error(ray_instan
     assert not (tmp_path / "ray" / "kpis.json").exists()
 
 
-SWEEP = """
-[sweep]
-use_case = "evasive"
-seed = 3
-events = 1
-bootstrap = 200
-
-[overrides]
-duration = 12.0
-
-[[variant]]
-arbitration = "baseline"
-
-[[variant]]
-name = "fixed"
-arbitration = "fixed"
-lambda = [6]
-
-[[population]]
-name = "two"
-n_drivers = 2
-"""
+SWEEP = (Path(__file__).resolve().parents[1] / "data" / "small_sweep.toml").read_text(encoding="utf-8")
 
 
 def test_a_sweep_runs_its_rows_concurrently_on_ray_with_the_local_bytes(ray_instance, tmp_path, monkeypatch):
@@ -264,8 +243,8 @@ def test_a_sweep_runs_its_rows_concurrently_on_ray_with_the_local_bytes(ray_inst
         return real(*args, **kwargs)
     monkeypatch.setattr(sweep_module, "run_study", noted)
     run_sweep(load_sweep(path), tmp_path / "ray", workers=2, backend=RayBackend(), batch_size=1, progress=False)
-    assert len(threads) == 2 and threading.get_ident() not in threads       # one thread per row
+    assert len(threads) == 3 and threading.get_ident() not in threads       # one thread per row
     assert (tmp_path / "ray" / "sweep.json").read_bytes() == (tmp_path / "local" / "sweep.json").read_bytes()
-    for row in ("baseline", "fixed_6"):
+    for row in ("baseline", "fixed_0", "fixed_6"):
         assert ((tmp_path / "ray" / "studies" / row / "kpis.json").read_bytes()
                 == (tmp_path / "local" / "studies" / row / "kpis.json").read_bytes())

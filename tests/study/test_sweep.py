@@ -20,28 +20,7 @@ from sharedenv.study.sweep import COLUMNS, SweepError, load_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 
-SMALL = """
-[sweep]
-use_case = "evasive"
-seed = 3
-events = 1
-bootstrap = 500
-
-[overrides]
-duration = 12.0
-
-[[variant]]
-arbitration = "baseline"
-
-[[variant]]
-name = "fixed"
-arbitration = "fixed"
-lambda = [0.0, 6]
-
-[[population]]
-name = "two"
-n_drivers = 2
-"""
+SMALL = (ROOT / "tests" / "data" / "small_sweep.toml").read_text(encoding="utf-8")
 
 
 def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
