@@ -33,6 +33,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import CancelledError
 from typing import Any
 
 from sharedenv.study import run as _run  # the hang limit and its constants, read at call time
@@ -116,6 +117,8 @@ class RayBackend:
         self._lock = threading.Lock()
         self._progress = time.monotonic()
         """When a batch of this backend last finished or batches were last submitted (monotonic) [s]."""
+        self._closed = 0
+        """How often :meth:`close` was called: a call in progress that sees it change ends."""
 
     # -------------------------------------------------------------------------------------------- lifecycle
 
@@ -156,8 +159,11 @@ class RayBackend:
         return int(ray.cluster_resources().get("CPU", 1))
 
     def close(self) -> None:
-        """Shut the local instance down / disconnect from the cluster (only if this backend started it)."""
+        """Shut the local instance down / disconnect from the cluster (only if this backend started it); a call
+        in progress in another thread (an interrupted sweep's row) ends with ``CancelledError``."""
         import ray
+
+        self._closed += 1
 
         if self._started and ray.is_initialized():
             ray.shutdown()
@@ -194,9 +200,17 @@ class RayBackend:
         pending = {self._task.remote(self.task, b): i for i, b in enumerate(batches)}
         restarts = 0
         self._progress = time.monotonic()
+        closed = self._closed
+
+        def still_open() -> None:           # before every Ray call: one after the shutdown would start Ray again
+            if self._closed != closed:
+                raise CancelledError("the Ray backend was closed while it ran the batches")
+
         try:
             while pending:
+                still_open()
                 done, _ = ray.wait(list(pending), num_returns=1, timeout=_run.POLL)
+                still_open()
                 if not done:
                     if time.monotonic() - self._progress > limit:
                         restarts += 1
@@ -213,8 +227,9 @@ class RayBackend:
                 restarts, self._progress = 0, time.monotonic()
                 yield results
         finally:
-            for ref in pending:
-                ray.cancel(ref)
+            if self._closed == closed:
+                for ref in pending:
+                    ray.cancel(ref)
 
     def _restart(self, pending: dict[Any, int], batches: Sequence[Batch], restarts: int, limit: float
                  ) -> dict[Any, int]:

@@ -45,7 +45,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -220,6 +220,8 @@ class LocalPool:
         """The most simulated time of any batch submitted to this pool [s] (:func:`simulated_time`)."""
         self._hung: tuple[ProcessPoolExecutor | None, float] = (None, 0.0)
         """The executor last broken up as hung, and the limit it exceeded [s]."""
+        self._closed = 0
+        """How often :meth:`close` was called: a call in progress that sees it change ends."""
 
     def _executor(self, workers: int) -> ProcessPoolExecutor:
         with self._lock:
@@ -266,7 +268,9 @@ class LocalPool:
         function of its jobs, so the results are the same). So does a worker that hangs (alive, but its batch
         never ends: stopped, deadlocked, an endless loop): when no batch of the busy pool has finished for
         :func:`hang_limit` s, its workers are killed and the pool restarts. After :data:`RESTARTS` restarts in
-        a row with no batch finishing in between, :class:`WorkerLostError` names the batches left."""
+        a row with no batch finishing in between, :class:`WorkerLostError` names the batches left. A call in
+        progress when the pool is closed (from another thread: an interrupted sweep's rows) raises
+        ``concurrent.futures.CancelledError`` within :data:`POLL` s."""
         if workers <= 1 or (len(batches) <= 1 and self._pool is None):
             for b in batches:
                 yield run_batch(b)
@@ -274,6 +278,7 @@ class LocalPool:
         todo = dict(enumerate(batches))
         restarts = 0
         self._longest = max([self._longest, *map(simulated_time, batches)])
+        closed = self._closed
         while todo:
             pool = self._executor(workers)
             futures: dict[Future[list[EpisodeResult]], int] = {}
@@ -291,6 +296,8 @@ class LocalPool:
             try:
                 while pending:
                     done, pending = wait(pending, timeout=POLL, return_when=FIRST_COMPLETED)
+                    if self._closed != closed:          # its cancelled batches would never count as done
+                        raise CancelledError("the local pool was closed while it ran the batches")
                     if not done:
                         dead_since = _watch(pool, dead_since)
                         limit = hang_limit(self._longest)
@@ -343,9 +350,11 @@ class LocalPool:
         return True
 
     def close(self) -> None:
-        """Stop the worker processes (queued batches are cancelled). A pool with a dead worker is broken up
-        first (:func:`_break_up`): its executor may be waiting for that worker forever."""
+        """Stop the worker processes (queued batches are cancelled; a call in progress in another thread ends
+        with ``CancelledError``). A pool with a dead worker is broken up first (:func:`_break_up`): its executor
+        may be waiting for that worker forever. The pool can be used again (a new one is created)."""
         with self._lock:
+            self._closed += 1
             if self._pool is not None:
                 if _has_dead_worker(self._pool):
                     _break_up(self._pool)
@@ -564,7 +573,7 @@ def kpi_table(kpis: Mapping[str, Any]) -> str:
 
 
 def run_study(config: StudyConfig, progress: bool = True, backend: Backend | None = None,
-              batch_size: int | None = None) -> StudyResult:
+              batch_size: int | None = None, cancel: threading.Event | None = None) -> StudyResult:
     """Run (or resume) a study and write its report; see the module docstring.
 
     Args:
@@ -573,6 +582,8 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
         backend: how batches are executed (default: a :class:`LocalPool` for this call).
         batch_size: jobs per batch (None: :func:`local_batch_size` on a :class:`LocalPool`, else 1; larger
             amortises a backend's per-task overhead; the results are the same for any size).
+        cancel: set by another thread (an interrupted sweep) to stop this study: ``CancelledError`` before it
+            runs its batches or as its next results arrive; the finished episodes are stored.
     """
     from sharedenv.study.report import EpisodeRecord, write_report
 
@@ -620,7 +631,7 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     trace_job = choice.update(kpis_of) if choice else None
     trace_figure = _plot_trace(trace_job, root, config) if trace_job else None
     try:
-        for results in backend(batches, config.workers):
+        for results in _unless(cancel, backend(batches, config.workers)):
             for r in results:
                 _store(r, root, prints[r.job])
                 kpis_of[r.job], wall[r.job] = r.kpis, r.wall_time
@@ -668,6 +679,23 @@ def run_study(config: StudyConfig, progress: bool = True, backend: Backend | Non
     write_atomic(paths["timing"], json.dumps(timing, sort_keys=True, indent=2) + "\n")
     return StudyResult(config, records, kpis, paths, len(todo), resumed, timing,
                        sum(len(r) for r in recorded.values()))
+
+
+def _unless(cancel: threading.Event | None, results: Iterator[list[EpisodeResult]]
+            ) -> Iterator[list[EpisodeResult]]:
+    """``results`` until ``cancel`` is set (checked before the first batch and after every one)."""
+    if cancel is None:
+        yield from results
+        return
+    while not cancel.is_set():
+        batch = next(results, None)
+        if batch is None:
+            return
+        yield batch
+    close = getattr(results, "close", None)   # a generator: ends the backend's call, its pending batches cancelled
+    if close is not None:
+        close()
+    raise CancelledError("the study was cancelled")
 
 
 def _recorded_records(config: StudyConfig) -> dict[str, list[tuple[EpisodeRecord, Path]]]:

@@ -47,9 +47,10 @@ import json
 import math
 import re
 import sys
+import threading
 import zlib
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -414,6 +415,12 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], use_case: str, path: Path) -> 
     return save_png(fig, path)
 
 
+_TICK = 0.2
+"""Longest a sweep's main thread waits for its concurrent rows at a time [s]: Python runs a signal's handler in the
+main thread, and a Ctrl-C the system delivers to another thread does not wake a main thread blocked in one long
+wait (it would be seen only when a row ends)."""
+
+
 def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: Backend | None = None,
               batch_size: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) every row's study, then write sweep.md / .csv / .json / .png; return the sweep.json
@@ -435,9 +442,25 @@ def run_sweep(config: SweepConfig, out: str | Path, workers: int = 2, backend: B
         concurrent = bool(getattr(backend, "concurrent", False)) and workers > 1 and len(studies) > 1
         if concurrent:
             backend.start(workers)  # type: ignore[attr-defined]  # once, before the rows (a pool: no row in-process)
-            with ThreadPoolExecutor(max_workers=len(studies)) as rows_pool:
-                futures = [rows_pool.submit(run_study, study, False, backend, batch_size) for _, study in studies]
+            rows_pool = ThreadPoolExecutor(max_workers=len(studies))
+            cancel = threading.Event()
+            try:
+                futures = [rows_pool.submit(run_study, study, False, backend, batch_size, cancel)
+                           for _, study in studies]
+                pending = set(futures)
+                while pending:      # short waits: a Ctrl-C delivered to another thread is seen within _TICK s
+                    done, pending = wait(pending, timeout=_TICK, return_when=FIRST_EXCEPTION)
+                    for f in done:
+                        f.result()  # a failed row: its error now
                 results = [f.result() for f in futures]
+            except BaseException:
+                # Ctrl-C, or a row failed: raise now instead of waiting for the other rows to run to their end.
+                # They stop at their next result (a row still starting: before its first batch), and closing the
+                # backend, which the caller does next, ends the ones waiting; their finished episodes are kept.
+                cancel.set()
+                rows_pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            rows_pool.shutdown()
         else:
             results = [run_study(study, progress=progress, backend=backend, batch_size=batch_size)
                        for _, study in studies]

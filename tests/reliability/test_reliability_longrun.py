@@ -135,3 +135,33 @@ def test_study_interrupted_by_sigint_leaves_valid_files_and_resumes(tmp_path: Pa
     assert f"{EPISODES - done} episodes run, {done} resumed" in p.stdout
     assert _check_every_file_loads(out) == EPISODES
     assert (out / "kpis.json").read_bytes() == uninterrupted
+
+
+SWEEP = ["sweep", "scenarios/sweeps/authority.toml", "--workers", "2", "--no-progress"]
+"""The example sweep: 7 rows of 8 episodes, run concurrently on one pool."""
+
+
+@pytest.mark.slow
+def test_a_sweep_interrupted_by_sigint_stops_at_once_and_resumes(tmp_path: Path) -> None:
+    """Ctrl-C to a sweep whose rows run concurrently: the command stops (the rows stop at their next result or
+    before their first batch, instead of being waited for), leaves valid files, and a rerun completes with the
+    uninterrupted bytes."""
+    ref = subprocess.run([sys.executable, "-m", "sharedenv.cli", *SWEEP, "--out", str(tmp_path / "ref")],
+                         capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert ref.returncode == 0, ref.stderr
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen([sys.executable, "-m", "sharedenv.cli", *SWEEP, "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            start_new_session=True, preexec_fn=_default_sigint)
+    time.sleep(3.0)       # the rows start together and are still preparing or running (the sweep takes ≈ 10 s)
+    assert proc.poll() is None, "the sweep finished before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "interrupted" in err, err
+    done = _check_every_file_loads(out)
+    assert done < 56 and not (out / "sweep.json").exists()      # it stopped: the rows did not all run to the end
+    again = subprocess.run([sys.executable, "-m", "sharedenv.cli", *SWEEP, "--out", str(out)], capture_output=True,
+                           text=True, cwd=REPO, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert (out / "sweep.json").read_bytes() == (tmp_path / "ref" / "sweep.json").read_bytes()
+

@@ -375,3 +375,32 @@ def test_without_a_telling_episode_the_choice_waits_for_all_and_falls_back(share
     kpis[mine[-1]] = _kpis()
     assert choice.update(kpis) == mine[2]          # the first episode with any event
     assert _TraceChoice(config, jobs).update({j: _kpis() for j in mine}) == mine[0]  # no event at all
+
+
+def test_closing_the_pool_ends_a_call_in_progress_in_another_thread(tmp_path):
+    """An interrupted sweep closes the pool while its rows wait for batches: each row's call ends (the executor's
+    cancelled batches never count as done, so it would otherwise wait for them until the hang limit)."""
+    from concurrent.futures import CancelledError
+
+    config = _small_study(tmp_path, 2)
+    batches = [run_module.Batch(config.use_case, config.scenario_config(), config.action_mode, (job,),
+                                config.kpi_config()) for job in make_jobs(config)]
+    outcome: list[BaseException | int] = []
+    with LocalPool() as pool:
+        pool.start(2)
+        pool.ready(timeout=120.0)
+
+        def row() -> None:
+            try:
+                outcome.append(sum(len(r) for r in pool(batches, 2)))
+            except BaseException as exc:  # noqa: BLE001 - the outcome is what is tested
+                outcome.append(exc)
+        thread = threading.Thread(target=row, daemon=True)
+        thread.start()
+        while not pool._progress or pool._pool is None:
+            time.sleep(0.01)
+        time.sleep(0.3)                               # some batches done, most queued
+        pool.close()
+        thread.join(timeout=60.0)
+        assert not thread.is_alive(), "the call went on after close()"
+    assert len(outcome) == 1 and isinstance(outcome[0], CancelledError), outcome
