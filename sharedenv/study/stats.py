@@ -47,10 +47,17 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import stats as _sps
 
 __all__ = ["TestResult", "paired_wilcoxon", "mann_whitney", "mcnemar_exact", "holm", "with_holm", "wilson",
            "bootstrap_ci", "wilson_interval", "bootstrap_median_interval"]
+
+
+def _sps() -> Any:
+    """``scipy.stats``, imported on first use: the import costs ≈ 0.7-1.5 s, and the commands that import this
+    module (every ``sharedenv study`` and ``sweep``, through the report) test nothing until their report."""
+    from scipy import stats
+
+    return stats
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +124,7 @@ def _signed_rank_normal_p(ranks: np.ndarray, w_plus: float) -> float:
     mean = 0.5 * float(ranks.sum())
     sd = math.sqrt(float((ranks * ranks).sum()) / 4.0)
     z = max(abs(w_plus - mean) - 0.5, 0.0) / sd
-    return min(1.0, 2.0 * float(_sps.norm.sf(z)))
+    return min(1.0, 2.0 * float(_sps().norm.sf(z)))
 
 
 def _signed_rank_exact_p(ranks2: np.ndarray, w2: int) -> float:
@@ -147,7 +154,7 @@ def paired_wilcoxon(a: Sequence[float], b: Sequence[float]) -> TestResult:
     if len(nz) == 0:
         return TestResult("wilcoxon", 0, 0.0, 1.0, 0.0,
                           _note("all differences zero: p = 1", _dropped(dropped)))
-    ranks = _sps.rankdata(np.abs(nz))
+    ranks = _sps().rankdata(np.abs(nz))
     ranks2 = np.rint(2.0 * ranks).astype(int)
     w_plus = float(ranks[nz > 0].sum())
     w_minus = float(ranks[nz < 0].sum())
@@ -171,7 +178,7 @@ def mann_whitney(a: Sequence[float], b: Sequence[float]) -> TestResult:
     if np.all(np.concatenate([x, y]) == x[0]):
         return TestResult("mann_whitney", n, 0.5 * len(x) * len(y), 1.0, 0.0,
                           _note("all values equal: p = 1", note))
-    res = _sps.mannwhitneyu(x, y, alternative="two-sided", method="auto")
+    res = _sps().mannwhitneyu(x, y, alternative="two-sided", method="auto")
     u_a = float(res.statistic)
     r = 1.0 - 2.0 * u_a / (len(x) * len(y))
     return TestResult("mann_whitney", n, u_a, float(res.pvalue), r, note)
@@ -192,7 +199,7 @@ def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> TestResult:
     note = f"discordant: a only {n_ab}, b only {n_ba}"
     if n_ab + n_ba == 0:
         return TestResult("mcnemar", n, 0.0, 1.0, 0.0, "no discordant pairs: p = 1")
-    p = min(1.0, 2.0 * float(_sps.binom.cdf(min(n_ab, n_ba), n_ab + n_ba, 0.5)))
+    p = min(1.0, 2.0 * float(_sps().binom.cdf(min(n_ab, n_ba), n_ab + n_ba, 0.5)))
     return TestResult("mcnemar", n, float(min(n_ab, n_ba)), p, effect, note)
 
 
@@ -220,7 +227,7 @@ def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float | None, floa
     """Proportion k/n and its Wilson score interval (scipy); (None, None, None) for n = 0."""
     if n == 0:
         return None, None, None
-    ci = _sps.binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    ci = _sps().binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
     return k / n, (0.0 if k == 0 else float(ci.low)), (1.0 if k == n else float(ci.high))  # exact ends
 
 
@@ -250,8 +257,8 @@ def bootstrap_ci(values: Sequence[float], stat: str, confidence: float, resample
         return v, v, v
     with warnings.catch_warnings(), np.errstate(invalid="ignore"):  # scipy's own bounds/std error with inf
         warnings.simplefilter("ignore", RuntimeWarning)
-        warnings.simplefilter("ignore", _sps.DegenerateDataWarning)
-        res = _sps.bootstrap((a,), f, n_resamples=resamples, confidence_level=confidence, method="percentile",
+        warnings.simplefilter("ignore", _sps().DegenerateDataWarning)
+        res = _sps().bootstrap((a,), f, n_resamples=resamples, confidence_level=confidence, method="percentile",
                              vectorized=True, rng=rng)
     # the bounds are the outward order statistics of the bootstrap distribution: scipy's linear interpolation
     # between two inf resamples gives nan (an inf median is a valid TTC outcome)
