@@ -134,20 +134,31 @@ def run_surrogate_episode(env: Any, spec: SurrogateSpec, seed: int) -> EpisodeLo
 
 
 def run_batch(batch: Batch) -> list[EpisodeResult]:
-    """Run the jobs of one batch (pure: results depend only on the batch; envs are cached per process)."""
+    """Run the jobs of one batch (pure: results depend only on the batch; envs are cached per process).
+
+    A batch cut short (Ctrl-C in this process, a Ray task cancelled while it runs: an exception at any point of
+    a step) drops this process's cached envs: one left mid-step (Gymnasium's checker wrapper included) is never
+    used again."""
     out = []
-    for job in batch.jobs:
-        env = _env(batch.use_case, batch.scenario, job.arbitration, batch.action_mode)
-        t0 = time.perf_counter()
-        if isinstance(job.driver, SurrogateSpec):
-            log = run_surrogate_episode(env, job.driver, job.seed)
-        else:
-            log = run_episode(env, job.driver, job.seed, job.exposure)
-        wall = time.perf_counter() - t0
-        log.meta["condition"] = job.condition
-        log.meta["driver"] = job.driver.name
-        log.meta["exposure"] = job.exposure
-        out.append(EpisodeResult(job, log, episode_kpis(log, batch.use_case, batch.kpi), wall))
+    try:
+        for job in batch.jobs:
+            env = _env(batch.use_case, batch.scenario, job.arbitration, batch.action_mode)
+            t0 = time.perf_counter()
+            if isinstance(job.driver, SurrogateSpec):
+                log = run_surrogate_episode(env, job.driver, job.seed)
+            else:
+                log = run_episode(env, job.driver, job.seed, job.exposure)
+            wall = time.perf_counter() - t0
+            log.meta["condition"] = job.condition
+            log.meta["driver"] = job.driver.name
+            log.meta["exposure"] = job.exposure
+            out.append(EpisodeResult(job, log, episode_kpis(log, batch.use_case, batch.kpi), wall))
+    except BaseException:
+        envs = list(_ENV_CACHE.values())
+        _ENV_CACHE.clear()
+        for env in envs:
+            env.close()
+        raise
     return out
 
 

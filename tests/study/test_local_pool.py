@@ -404,3 +404,24 @@ def test_closing_the_pool_ends_a_call_in_progress_in_another_thread(tmp_path):
         thread.join(timeout=60.0)
         assert not thread.is_alive(), "the call went on after close()"
     assert len(outcome) == 1 and isinstance(outcome[0], CancelledError), outcome
+
+
+def test_a_batch_cut_short_drops_the_cached_envs(tmp_path, monkeypatch):
+    """Ctrl-C (or a cancelled Ray task) in the middle of an episode leaves its env mid-step: the process's next
+    batch builds its envs again and gives the results of an untouched process."""
+    config = _small_study(tmp_path, 1)
+    batch = run_module.Batch(config.use_case, config.scenario_config(), config.action_mode,
+                             tuple(make_jobs(config)[:1]), config.kpi_config())
+    reference = run_module.run_batch(batch)[0].log.digest()
+    real = run_module.drive_episode
+
+    def interrupted(env, *args, **kwargs):
+        env.reset(seed=1)
+        env.step(env.action_space.sample())
+        raise KeyboardInterrupt
+    monkeypatch.setattr(run_module, "drive_episode", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_module.run_batch(batch)
+    assert run_module._ENV_CACHE == {}
+    monkeypatch.setattr(run_module, "drive_episode", real)
+    assert run_module.run_batch(batch)[0].log.digest() == reference
