@@ -37,6 +37,7 @@ __all__ = ["SharedControlVectorEnv", "make_vec"]
 _ENV_CLASSES: dict[str, type[SharedControlEnv]] = {ENV_IDS["corrective"]: CorrectiveEnv,
                                                    ENV_IDS["evasive"]: EvasiveEnv}
 
+
 class SharedControlVectorEnv(SyncVectorEnv):
     """``num_envs`` envs of one id with the same constructor arguments, stepped in batches (module docstring).
 

@@ -239,13 +239,13 @@ class RayBackend:
 
         for ref in pending:
             ray.cancel(ref, force=True)
-        left = [batches[i] for i in sorted(pending.values())]
+        left = sorted(pending.values())
         if restarts > _run.RESTARTS:
-            raise WorkerLostError(_hung_message(left, restarts, limit))
+            raise WorkerLostError(_hung_message([batches[i] for i in left], restarts, limit))
         warnings.warn(f"sharedenv: the Ray cluster finished no batch for {limit:.0f} s (a worker hung, or no CPU "
                       f"is free for the tasks): {len(left)} batch(es) cancelled and submitted again (restart "
                       f"{restarts} of at most {_run.RESTARTS} in a row)", RuntimeWarning, stacklevel=3)
-        return {self._task.remote(self.task, batches[i]): i for i in sorted(pending.values())}
+        return {self._task.remote(self.task, batches[i]): i for i in left}
 
 
 def _hung_message(batches: Sequence[Batch], restarts: int, limit: float) -> str:
