@@ -217,8 +217,8 @@ class RayBackend:
                         pending = self._restart(pending, batches, restarts, limit)
                         self._progress = time.monotonic()
                     continue
+                del pending[done[0]]            # before get: a failed task is never cancelled afterwards
                 digest, results = ray.get(done[0])
-                del pending[done[0]]
                 if digest != mine:
                     raise RuntimeError(f"a Ray worker runs other sharedenv simulation code (code digest "
                                        f"{digest[:12]}, this process {mine[:12]}): install the same "
